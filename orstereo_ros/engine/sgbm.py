@@ -1,0 +1,94 @@
+"""OpenCV SGBM (3-way) behind the StereoBackend interface: baseline and weight-free fallback."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from orstereo_ros.engine.result import StereoResult, check_pair, to_gray_u8
+from orstereo_ros.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class SgbmConfig:
+    """SGBM settings. `max_disparity` is rounded up to a multiple of 16."""
+
+    max_disparity: int = 256
+    block_size: int = 5
+    uniqueness_ratio: int = 10
+    speckle_window: int = 100
+    speckle_range: int = 2
+    lr_tolerance: float = 1.0  # px; left-right check threshold for occlusion
+
+    def __post_init__(self) -> None:
+        if self.max_disparity < 1:
+            raise ConfigError(f'max_disparity must be >= 1, got {self.max_disparity}')
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise ConfigError(f'block_size must be odd and >= 1, got {self.block_size}')
+
+
+def fill_holes_rowwise(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill invalid pixels with the smaller of the nearest valid values left and right on
+    the row (background fill, the usual choice for occlusions). Rows with no valid pixel
+    get the image's median valid disparity (or 0)."""
+    h, w = disp.shape
+    idx = np.where(valid, np.arange(w)[None, :], -1)
+    left_idx = np.maximum.accumulate(idx, axis=1)
+    idx_r = np.where(valid, np.arange(w)[None, :], w)
+    right_idx = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    big = np.float32(np.inf)
+    left_val = np.where(left_idx >= 0, disp[rows, np.clip(left_idx, 0, w - 1)], big)
+    right_val = np.where(right_idx < w, disp[rows, np.clip(right_idx, 0, w - 1)], big)
+    filled = np.minimum(left_val, right_val)
+    fallback = float(np.median(disp[valid])) if valid.any() else 0.0
+    filled = np.where(np.isfinite(filled), filled, fallback)
+    return np.where(valid, disp, filled).astype(np.float32)
+
+
+class SgbmBackend:
+    """Dense SGBM disparity with occlusion from a left-right consistency check."""
+
+    name = 'sgbm'
+
+    def __init__(self, config: SgbmConfig | None = None) -> None:
+        self.config = config or SgbmConfig()
+
+    def _matcher(self) -> cv2.StereoSGBM:
+        c = self.config
+        num = int(np.ceil(c.max_disparity / 16.0)) * 16
+        return cv2.StereoSGBM_create(
+            minDisparity=0, numDisparities=num, blockSize=c.block_size,
+            P1=8 * c.block_size ** 2, P2=32 * c.block_size ** 2, disp12MaxDiff=-1,
+            uniquenessRatio=c.uniqueness_ratio, speckleWindowSize=c.speckle_window,
+            speckleRange=c.speckle_range, preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+    def infer(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
+        """See StereoBackend.infer. Occlusion is 1 where the left-right check fails."""
+        check_pair(left, right)
+        t0 = time.perf_counter()
+        gl, gr = to_gray_u8(left), to_gray_u8(right)
+        matcher = self._matcher()
+        disp_l = matcher.compute(gl, gr).astype(np.float32) / 16.0
+        # Right-view disparity: match the mirrored pair, then mirror back.
+        disp_r = matcher.compute(gr[:, ::-1].copy(), gl[:, ::-1].copy())[:, ::-1]
+        disp_r = disp_r.astype(np.float32) / 16.0
+        t1 = time.perf_counter()
+        h, w = disp_l.shape
+        valid_l = disp_l >= 0
+        xs = np.arange(w, dtype=np.float32)[None, :]
+        xr = np.rint(xs - disp_l).astype(np.int64)
+        in_view = (xr >= 0) & (xr < w)
+        rows = np.arange(h)[:, None]
+        dr_at = disp_r[rows, np.clip(xr, 0, w - 1)]
+        consistent = in_view & (dr_at >= 0) & (np.abs(dr_at - disp_l) <= self.config.lr_tolerance)
+        occluded = valid_l & ~consistent
+        good = valid_l & consistent
+        dense = fill_holes_rowwise(disp_l, good)
+        t2 = time.perf_counter()
+        return StereoResult(
+            disparity=dense, occlusion=occluded.astype(np.float32),
+            timings={'match': t1 - t0, 'postprocess': t2 - t1, 'total': t2 - t0})
