@@ -1,0 +1,48 @@
+"""ament_python build for orstereo_ros (colcon build, or pip install for the console scripts)."""
+
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'orstereo_ros'
+here = os.path.dirname(os.path.abspath(__file__))
+
+
+def _files(pattern: str) -> list[str]:
+    """Repo-relative files matching pattern (setuptools wants relative paths)."""
+    return sorted(os.path.relpath(p, here) for p in glob(os.path.join(here, pattern)))
+
+
+data_files = [
+    ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+    ('share/' + package_name, ['package.xml']),
+    (os.path.join('share', package_name, 'config'), _files('config/*.yaml')),
+    (os.path.join('share', package_name, 'launch'), _files('launch/*.launch.py')),
+]
+weights = _files('orstereo_ros/weights/*.safetensors')
+if weights:
+    data_files.append((os.path.join('share', package_name, 'weights'), weights))
+
+# Executables: each is a console script (lib/orstereo_ros/<name>, found by `ros2 run`) and
+# also runs as `python -m orstereo_ros.<name>`.
+executables = ['stereo_node', 'replay', 'process_bag', 'make_sample_bag', 'evaluate', 'train',
+               'benchmark']
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    package_data={package_name: ['weights/*.safetensors']},
+    data_files=data_files,
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='orstereo_ros maintainers',
+    maintainer_email='orstereo@example.com',
+    description='High-resolution learned stereo depth (ORStereo) for ROS 2',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [f'{name} = {package_name}.{name}:main' for name in executables],
+    },
+)
