@@ -1,0 +1,85 @@
+"""Model configuration (frozen dataclass) and the named size profiles."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from orstereo_ros.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of an ORStereo network.
+
+    Attributes:
+        fe_channels: feature channels at levels 0..4 (level i is 1/2^i of full width).
+        bde_max_disparity: disparity range of the level-4 cost volume, full-res pixels.
+        bde_groups: groups of the group-wise correlation volume.
+        bde_channels: channels of the 3-D aggregation convolutions.
+        bme_channels: channels of the occlusion encoder-decoder.
+        hidden_dim: ConvGRU hidden state channels.
+        context_dim: constant context channels.
+        motion_dim: channels of the motion features (correlation, D, S_O) fed to the GRU.
+        corr_radius: 1-D correlation radius at each of levels 1..4 (2r+1 taps).
+        corr_levels: feature levels used by the multi-level correlation.
+        nlr_channels: channels of the NLR module G (level 0 and its encoder).
+        nlr_eps: epsilon of P and Q (paper: 1e-6).
+    """
+
+    fe_channels: tuple[int, int, int, int, int] = (8, 16, 24, 48, 64)
+    bde_max_disparity: int = 256
+    bde_groups: int = 8
+    bde_channels: int = 16
+    bme_channels: int = 32
+    hidden_dim: int = 32
+    context_dim: int = 16
+    motion_dim: int = 32
+    corr_radius: int = 4
+    corr_levels: tuple[int, ...] = (1, 2, 3, 4)
+    nlr_channels: int = 16
+    nlr_eps: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if len(self.fe_channels) != 5 or min(self.fe_channels) < 1:
+            raise ConfigError(f'fe_channels must be 5 positive ints, got {self.fe_channels}')
+        if self.bde_max_disparity < 16 or self.bde_max_disparity % 16:
+            raise ConfigError(
+                f'bde_max_disparity must be a positive multiple of 16, got {self.bde_max_disparity}')
+        if any(c % self.bde_groups for c in self.fe_channels[4:]):
+            raise ConfigError(
+                f'fe_channels[4]={self.fe_channels[4]} must divide into bde_groups={self.bde_groups}')
+        if not set(self.corr_levels) <= {1, 2, 3, 4} or not self.corr_levels:
+            raise ConfigError(f'corr_levels must be a subset of 1..4, got {self.corr_levels}')
+        if self.corr_radius < 1:
+            raise ConfigError(f'corr_radius must be >= 1, got {self.corr_radius}')
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (tuples as lists), for checkpoints."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Inverse of to_dict; unknown keys are an error."""
+        names = {f.name for f in fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ConfigError(f'unknown model config keys {sorted(unknown)}')
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+
+# Named profiles: 'small' trains on a 2-core CPU; 'base' is for GPUs.
+MODEL_PROFILES: dict[str, ModelConfig] = {
+    'small': ModelConfig(),
+    'base': ModelConfig(fe_channels=(16, 32, 48, 96, 128), bde_channels=32, bme_channels=64,
+                        hidden_dim=96, context_dim=64, motion_dim=96, nlr_channels=32),
+}
+
+
+def get_profile(name: str) -> ModelConfig:
+    """Look up a named profile."""
+    try:
+        return MODEL_PROFILES[name]
+    except KeyError:
+        raise ConfigError(f'unknown model profile {name!r}; expected one of '
+                          f'{sorted(MODEL_PROFILES)}') from None

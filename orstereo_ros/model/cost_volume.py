@@ -1,0 +1,49 @@
+"""BDE: group-wise correlation cost volume at level 4, 3-D aggregation, soft-argmin."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def groupwise_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, groups: int
+                          ) -> torch.Tensor:
+    """(B, C, H, W) x 2 -> (B, G, D, H, W) mean correlation per channel group, d = 0..D-1."""
+    b, c, h, w = left.shape
+    cpg = c // groups
+    lg = left.view(b, groups, cpg, h, w)
+    rg = right.view(b, groups, cpg, h, w)
+    vol = left.new_zeros(b, groups, num_disp, h, w)
+    for d in range(num_disp):
+        if d == 0:
+            vol[:, :, 0] = (lg * rg).mean(2)
+        elif d < w:
+            vol[:, :, d, :, d:] = (lg[..., d:] * rg[..., :-d]).mean(2)
+    return vol
+
+
+class BaseDisparityEstimator(nn.Module):
+    """F4 left/right -> D4 (B, 1, H/16, W/16), level-4 pixels, via soft-argmin."""
+
+    def __init__(self, in_channels: int, max_disparity: int, groups: int, channels: int) -> None:
+        super().__init__()
+        self.num_disp = max_disparity // 16
+        self.groups = groups
+        self.in_channels = in_channels
+
+        def conv3d(cin: int, cout: int) -> nn.Sequential:
+            return nn.Sequential(nn.Conv3d(cin, cout, 3, 1, 1), nn.LeakyReLU(0.1, inplace=True))
+
+        self.aggregate = nn.Sequential(conv3d(groups, channels), conv3d(channels, channels),
+                                       conv3d(channels, channels))
+        self.classify = nn.Conv3d(channels, 1, 3, 1, 1)
+
+    def forward(self, f_left: torch.Tensor, f_right: torch.Tensor) -> torch.Tensor:
+        fl = F.normalize(f_left, dim=1) * self.in_channels ** 0.5
+        fr = F.normalize(f_right, dim=1) * self.in_channels ** 0.5
+        vol = groupwise_cost_volume(fl, fr, self.num_disp, self.groups)
+        cost = self.classify(self.aggregate(vol)).squeeze(1)  # (B, D, H, W)
+        prob = F.softmax(cost, dim=1)
+        candidates = torch.arange(self.num_disp, device=prob.device, dtype=prob.dtype)
+        return (prob * candidates.view(1, -1, 1, 1)).sum(1, keepdim=True)

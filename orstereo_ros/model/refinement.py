@@ -1,0 +1,59 @@
+"""NLR: normalised local refinement at full resolution (eqs. P and Q of the paper)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from orstereo_ros.model.extractor import conv
+
+
+def normalize_disparity(d0: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor,
+                                                               torch.Tensor]:
+    """P(D0) = (D0 - m) / (s + eps), m and s the per-sample mean and std. Returns (D̄0, m, s)."""
+    m = d0.mean(dim=(1, 2, 3), keepdim=True)
+    s = d0.std(dim=(1, 2, 3), keepdim=True, unbiased=False)
+    return (d0 - m) / (s + eps), m, s
+
+
+def denormalize_residual(r_bar: torch.Tensor, s: torch.Tensor, eps: float) -> torch.Tensor:
+    """Q(R̄) = (s + eps) R̄."""
+    return (s + eps) * r_bar
+
+
+def discontinuity_weight(d_bar: torch.Tensor) -> torch.Tensor:
+    """W = 1 + local (3x3) range of the normalised disparity: larger at discontinuities."""
+    local_max = F.max_pool2d(d_bar, 3, 1, 1)
+    local_min = -F.max_pool2d(-d_bar, 3, 1, 1)
+    return 1.0 + (local_max - local_min)
+
+
+class NormalizedLocalRefinement(nn.Module):
+    """(left image, D0, occlusion prob) at level 0 -> (D, R_D), D = D0 + R_D."""
+
+    def __init__(self, channels: int, eps: float) -> None:
+        super().__init__()
+        c = channels
+        self.eps = eps
+        self.features = nn.Sequential(conv(3, c), conv(c, c))  # F^Re, its own left features
+        self.enc0 = conv(c + 2, c)
+        self.enc1 = nn.Sequential(conv(c, 2 * c, stride=2), conv(2 * c, 2 * c))
+        self.enc2 = nn.Sequential(conv(2 * c, 2 * c, stride=2), conv(2 * c, 2 * c))
+        self.dec1 = conv(4 * c, 2 * c)
+        self.dec0 = conv(3 * c, c)
+        self.head = nn.Conv2d(c, 1, 3, padding=1)
+
+    def forward(self, left: torch.Tensor, d0: torch.Tensor, occ_prob: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        d_bar, _, s = normalize_disparity(d0, self.eps)
+        x0 = self.enc0(torch.cat([self.features(left - 0.5), d_bar, occ_prob], dim=1))
+        x1 = self.enc1(x0)
+        x2 = self.enc2(x1)
+        y1 = self.dec1(torch.cat([x1, F.interpolate(x2, size=x1.shape[-2:], mode='bilinear',
+                                                    align_corners=False)], dim=1))
+        y0 = self.dec0(torch.cat([x0, F.interpolate(y1, size=x0.shape[-2:], mode='bilinear',
+                                                    align_corners=False)], dim=1))
+        r_bar = self.head(y0) * discontinuity_weight(d_bar)
+        r_d = denormalize_residual(r_bar, s, self.eps)
+        return d0 + r_d, r_d

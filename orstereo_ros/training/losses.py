@@ -1,0 +1,91 @@
+"""Training losses of eq. (3): smooth-L1 on D4, D1^(i), D; cross-entropy on O, O1^(i)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from orstereo_ros.model.orstereo import ORStereoOutput
+from orstereo_ros.model.warp import downsample_disparity_gt
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Constants of the paper's Table (λ and γ)."""
+
+    d4: float = 32.0
+    o: float = 2.0
+    d1: float = 2.0
+    o1: float = 1.0
+    d: float = 2.0
+    gamma_d: float = 0.8
+    gamma_o: float = 0.8
+
+
+def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
+                     ) -> torch.Tensor:
+    """Mean smooth-L1 over mask (B,1,H,W bool); 0 when the mask is empty."""
+    m = mask.to(pred.dtype)
+    loss = F.smooth_l1_loss(pred, torch.nan_to_num(target), reduction='none') * m
+    return loss.sum() / m.sum().clamp_min(1.0)
+
+
+def masked_cross_entropy(logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
+                         ) -> torch.Tensor:
+    """Mean 2-class cross-entropy; logits (B,2,H,W), target (B,1,H,W) bool occluded."""
+    m = mask[:, 0].to(logits.dtype)
+    loss = F.cross_entropy(logits.float(), target[:, 0].long(), reduction='none') * m
+    return loss.sum() / m.sum().clamp_min(1.0)
+
+
+def occlusion_target(occluded: torch.Tensor, valid: torch.Tensor, factor: int
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Full-res occlusion labels -> level labels (majority vote) and valid mask."""
+    if factor == 1:
+        return occluded, valid
+    frac = F.avg_pool2d(occluded.float(), factor)
+    return frac > 0.5, F.avg_pool2d(valid.float(), factor) >= 0.5
+
+
+def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tensor,
+                  occluded: torch.Tensor, weights: LossWeights = LossWeights()
+                  ) -> tuple[torch.Tensor, dict[str, float]]:
+    """Eq. (3). Terms whose outputs are absent (D4, O in refine mode) are left out.
+
+    Args:
+        out: network output (phase-1 forward or refine).
+        disp_gt: (B,1,H,W) GT disparity, level-0 pixels (anything where ~valid).
+        valid: (B,1,H,W) bool, GT defined.
+        occluded: (B,1,H,W) bool, GT occlusion label (out-of-view counts as occluded).
+
+    Returns:
+        total loss and a dict of every term (floats), for the CSV log.
+    """
+    terms: dict[str, torch.Tensor] = {}
+    if out.d4 is not None:
+        d4_t, v4 = downsample_disparity_gt(disp_gt, valid, 16)
+        terms['d4'] = weights.d4 * masked_smooth_l1(out.d4, d4_t, v4)
+    if out.o4 is not None:
+        o4_t, ov4 = occlusion_target(occluded, valid, 16)
+        terms['o'] = weights.o * masked_cross_entropy(out.o4, o4_t, ov4)
+    n = len(out.d1_iterations)
+    if n:
+        d1_t, v1 = downsample_disparity_gt(disp_gt, valid, 2)
+        o1_t, ov1 = occlusion_target(occluded, valid, 2)
+        terms['d1'] = weights.d1 * sum(
+            weights.gamma_d ** (n - i + 1) * masked_smooth_l1(d, d1_t, v1)
+            for i, d in enumerate(out.d1_iterations, start=1))
+        terms['o1'] = weights.o1 * sum(
+            weights.gamma_o ** (n - i + 1) * masked_cross_entropy(o, o1_t, ov1)
+            for i, o in enumerate(out.o1_iterations, start=1))
+    terms['d'] = weights.d * masked_smooth_l1(out.disparity, disp_gt, valid)
+    total = sum(terms.values())
+    log = {k: float(v.detach()) for k, v in terms.items()}
+    log['total'] = float(total.detach())
+    with torch.no_grad():
+        m = valid.float()
+        log['epe'] = float(((out.disparity - torch.nan_to_num(disp_gt)).abs() * m).sum()
+                           / m.sum().clamp_min(1.0))
+    return total, log
