@@ -1,0 +1,547 @@
+"""rosbag2 MCAP reader: bare .mcap files or bag folders, log-time order, damage reported."""
+
+from __future__ import annotations
+
+import heapq
+import io
+import os
+import re
+import struct
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO, Literal, NamedTuple
+
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, Message, Schema, Statistics
+from mcap.stream_reader import breakup_chunk
+
+from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata
+from orstereo_ros.bag.msgdefs import interface_file, message_class
+from orstereo_ros.bag.qos import QosProfile, parse_profiles
+from orstereo_ros.errors import BagError
+
+__all__ = ['BagMessage', 'BagReader', 'Decoder', 'OnError', 'TopicInfo', 'bag_files']
+
+OnError = Literal['raise', 'stop', 'skip']
+Decoder = Literal['auto', 'installed', 'schema']
+MAGIC = b'\x89MCAP0\r\n'
+_SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
+
+
+class BagMessage(NamedTuple):
+    """One message of a bag. Times are integer ns (log_time is what playback schedules by)."""
+
+    topic: str
+    msg: Any
+    log_time_ns: int
+    publish_time_ns: int
+    type: str
+    data: bytes
+
+
+class TopicInfo(NamedTuple):
+    """A topic of a bag: type, message count and the QoS its publishers offered."""
+
+    name: str
+    type: str
+    message_count: int
+    qos_profiles: list[QosProfile]
+    type_hash: str
+    schema_encoding: str
+    schema_text: str
+
+
+@dataclass
+class _Channel:
+    topic: str
+    type: str
+    schema_encoding: str
+    schema_text: str
+    qos_profiles: list[QosProfile]
+    type_hash: str
+    message_count: int = 0
+
+
+@dataclass(order=True)
+class _Pending:
+    log_time: int
+    order: int
+    file_index: int = field(compare=False)
+    channel_id: int = field(compare=False)
+    publish_time: int = field(compare=False)
+    data: bytes = field(compare=False)
+    offset: int = field(compare=False)
+
+
+def bag_files(path: str | os.PathLike[str]) -> tuple[list[Path], BagMetadata | None]:
+    """Storage files of a bag: a bare .mcap, a folder with metadata.yaml, or a folder of .mcap.
+
+    Raises:
+        BagError: the path does not exist, lists missing files, or holds no .mcap file.
+    """
+    path = Path(path)
+    if path.is_file():
+        return [path], None
+    if not path.is_dir():
+        raise BagError(f'no such bag: {path}')
+    meta_path = path / METADATA_FILE
+    if meta_path.is_file():
+        meta = BagMetadata.load(meta_path)
+        if meta.storage_identifier not in ('mcap', ''):
+            msg = (f'{meta_path}: storage {meta.storage_identifier!r} is not supported; only '
+                   f'mcap (convert with `ros2 bag convert`)')
+            raise BagError(msg)
+        if meta.compression_format:
+            msg = (f'{meta_path}: rosbag2 {meta.compression_mode} compression '
+                   f'({meta.compression_format}) is not supported; decompress the bag first')
+            raise BagError(msg)
+        files = []
+        for rel in meta.relative_file_paths:
+            candidates = [path / rel, path.parent / rel, path / Path(rel).name]
+            found = next((c for c in candidates if c.is_file()), None)
+            if found is None:
+                raise BagError(f'{meta_path} lists {rel!r}, which does not exist in {path}')
+            files.append(found)
+        return files, meta
+    files = sorted(path.glob('*.mcap'))
+    if not files:
+        raise BagError(f'{path} is not a bag: no {METADATA_FILE} and no .mcap file in it')
+    return files, None
+
+
+class _McapFile:
+    """One MCAP storage file: summary when intact, a record scan when not."""
+
+    def __init__(self, path: Path, index: int) -> None:
+        self.path = path
+        self.index = index
+        try:
+            self.size = path.stat().st_size
+            self.stream: BinaryIO = open(path, 'rb')  # noqa: SIM115  (closed in close())
+        except OSError as err:
+            raise BagError(f'cannot open {path}: {err}') from err
+        if self.stream.read(len(MAGIC)) != MAGIC:
+            self.stream.close()
+            raise BagError(f'{path}: not an MCAP file (bad magic at byte offset 0)')
+        self.channels: dict[int, _Channel] = {}
+        self.schemas: dict[int, Schema] = {}
+        self.summary = None
+        self.damage: BagError | None = None
+        self.statistics: Statistics | None = None
+        self.time_range: tuple[int, int] | None = None  # (first, last) log time, None if empty
+        self._scanned = False
+        try:
+            self.stream.seek(0)
+            self.summary = SeekingReader(self.stream).get_summary()
+        except Exception:  # noqa: BLE001  (any failure here means: no usable summary)
+            self.summary = None
+        if self.summary is not None and (self.summary.chunk_indexes or not self._has_messages()):
+            self.indexed = True
+            self.schemas = dict(self.summary.schemas)
+            for channel in self.summary.channels.values():
+                self._add_channel(channel)
+            self.statistics = self.summary.statistics
+            if self.statistics is not None and self.statistics.message_count:
+                self.time_range = (self.statistics.message_start_time,
+                                   self.statistics.message_end_time)
+            if self.statistics is not None:
+                for cid, count in self.statistics.channel_message_counts.items():
+                    if cid in self.channels:
+                        self.channels[cid].message_count = count
+        else:
+            # Truncated (no footer) or unindexed: scan the records once for channels and counts.
+            self.indexed = False
+            for _ in self._scan_messages(None):
+                pass
+
+    def _has_messages(self) -> bool:
+        stats = self.summary.statistics if self.summary else None
+        return stats is None or stats.message_count > 0
+
+    def _add_channel(self, channel: Channel) -> None:
+        schema = self.schemas.get(channel.schema_id)
+        encoding = schema.encoding if schema else ''
+        text = schema.data.decode('utf-8', errors='replace') if schema else ''
+        try:
+            qos = parse_profiles(channel.metadata.get('offered_qos_profiles'))
+        except BagError as err:
+            raise BagError(f'{self.path}: channel {channel.topic}: {err}') from err
+        self.channels[channel.id] = _Channel(
+            topic=channel.topic, type=schema.name if schema else '', schema_encoding=encoding,
+            schema_text=text, qos_profiles=qos,
+            type_hash=channel.metadata.get('topic_type_hash', ''))
+
+    # -- low level -------------------------------------------------------------------------------
+    def _damaged(self, offset: int, what: str) -> BagError:
+        return BagError(f'{self.path}: {what} at byte offset {offset} (file size {self.size})')
+
+    def _read_record(self, offset: int) -> tuple[int, bytes, int]:
+        """(opcode, body, next offset) of the record at offset; BagError when cut or bad."""
+        self.stream.seek(offset)
+        head = self.stream.read(9)
+        if len(head) < 9:
+            raise self._damaged(offset, 'truncated record header')
+        opcode, length = struct.unpack('<BQ', head)
+        if length > self.size - offset - 9:
+            what = (f'truncated {_opcode_name(opcode)} record (needs {length} bytes, '
+                    f'{self.size - offset - 9} left)')
+            raise self._damaged(offset, what)
+        return opcode, self.stream.read(length), offset + 9 + length
+
+    def _chunk_messages(self, body: bytes, offset: int) -> list[Message]:
+        """Messages of a chunk record body (registers its schemas and channels)."""
+        try:
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+            records = breakup_chunk(chunk, validate_crc=True)
+        except Exception as err:  # noqa: BLE001  (zstd/lz4/CRC/struct errors all mean damage)
+            raise self._damaged(offset, f'corrupt chunk ({type(err).__name__}: {err})') from err
+        messages = []
+        for record in records:
+            if isinstance(record, Schema):
+                self.schemas.setdefault(record.id, record)
+            elif isinstance(record, Channel):
+                if record.id not in self.channels:
+                    self._add_channel(record)
+            elif isinstance(record, Message):
+                messages.append(record)
+        return messages
+
+    def _scan_messages(self, wanted: set[int] | None) -> Iterator[tuple[Message, int]]:
+        """Sequential record scan: (message, record offset) until the footer or the damage.
+
+        Counts messages per channel on the first scan; stores the damage in self.damage.
+        """
+        first = not self._scanned
+        offset = len(MAGIC)
+        try:
+            while True:
+                opcode, body, next_offset = self._read_record(offset)
+                if opcode == Opcode.FOOTER:
+                    break
+                if opcode == Opcode.SCHEMA:
+                    record = Schema.read(ReadDataStream(io.BytesIO(body)))
+                    self.schemas.setdefault(record.id, record)
+                elif opcode == Opcode.CHANNEL:
+                    record = Channel.read(ReadDataStream(io.BytesIO(body)))
+                    if record.id not in self.channels:
+                        self._add_channel(record)
+                elif opcode in (Opcode.MESSAGE, Opcode.CHUNK):
+                    if opcode == Opcode.MESSAGE:
+                        msgs = [Message.read(ReadDataStream(io.BytesIO(body)), len(body))]
+                    else:
+                        msgs = self._chunk_messages(body, offset)
+                    for m in msgs:
+                        if first and m.channel_id in self.channels:
+                            self.channels[m.channel_id].message_count += 1
+                            lo, hi = self.time_range or (m.log_time, m.log_time)
+                            self.time_range = (min(lo, m.log_time), max(hi, m.log_time))
+                        if wanted is None or m.channel_id in wanted:
+                            yield m, offset
+                offset = next_offset
+        except BagError as err:
+            if first:
+                self.damage = err
+            if wanted is not None:
+                raise
+        except Exception as err:  # noqa: BLE001
+            damage = self._damaged(offset, f'unreadable record ({type(err).__name__}: {err})')
+            if first:
+                self.damage = damage
+            if wanted is not None:
+                raise damage from err
+        finally:
+            self._scanned = True
+
+    def close(self) -> None:
+        self.stream.close()
+
+
+def _opcode_name(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name
+    except ValueError:
+        return f'opcode-{opcode:#x}'
+
+
+class BagReader:
+    """Read a rosbag2 MCAP bag (file or folder), messages in log-time order.
+
+    Works with intact files (through their summary and chunk indexes, so topic and time
+    filters skip whole chunks) and with damaged ones (a sequential scan that stops at the
+    damage). Damage is reported as a BagError naming the file and the byte offset, after every
+    message readable before it has been yielded.
+
+    Args:
+        path: '.mcap' file, bag folder with metadata.yaml, or folder of .mcap files.
+        on_error: 'raise' the BagError at the damage; 'stop' iteration there and append the
+            error to `errors`; 'skip' the damaged chunk (intact summary only) and go on.
+        decoder: 'installed' rclpy classes only; 'schema' decode from the bag's own
+            definitions (mcap_ros2 dynamic classes); 'auto' installed when available, else schema.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, on_error: OnError = 'raise',
+                 decoder: Decoder = 'auto') -> None:
+        if on_error not in ('raise', 'stop', 'skip'):
+            raise BagError(f"on_error must be 'raise', 'stop' or 'skip', got {on_error!r}")
+        if decoder not in ('auto', 'installed', 'schema'):
+            raise BagError(f"decoder must be 'auto', 'installed' or 'schema', got {decoder!r}")
+        self.path = Path(path)
+        self.on_error = on_error
+        self.decoder = decoder
+        self.errors: list[BagError] = []
+        paths, self.metadata = bag_files(self.path)
+        self._files: list[_McapFile] = []
+        self._decoders: dict[tuple[int, int], Callable[[bytes], Any]] = {}
+        try:
+            for i, p in enumerate(paths):
+                self._files.append(_McapFile(p, i))
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Close the storage files."""
+        for f in self._files:
+            f.close()
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # -- summary ---------------------------------------------------------------------------------
+    @property
+    def files(self) -> list[Path]:
+        """The storage files, in order."""
+        return [f.path for f in self._files]
+
+    @property
+    def damage(self) -> list[BagError]:
+        """Damage found while opening (truncated files); iteration reports it again."""
+        return [f.damage for f in self._files if f.damage is not None]
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        """Topics by name (channels with the same topic in several files are merged)."""
+        out: dict[str, TopicInfo] = {}
+        for f in self._files:
+            for ch in f.channels.values():
+                prev = out.get(ch.topic)
+                if prev is None:
+                    out[ch.topic] = TopicInfo(ch.topic, ch.type, ch.message_count,
+                                              list(ch.qos_profiles), ch.type_hash,
+                                              ch.schema_encoding, ch.schema_text)
+                else:
+                    qos = prev.qos_profiles + [q for q in ch.qos_profiles
+                                               if q not in prev.qos_profiles]
+                    out[ch.topic] = prev._replace(
+                        message_count=prev.message_count + ch.message_count, qos_profiles=qos)
+        return out
+
+    @property
+    def message_count(self) -> int:
+        """Messages in the bag (counted by the summary, or by the scan of a damaged file)."""
+        return sum(t.message_count for t in self.topics.values())
+
+    def time_range(self) -> tuple[int, int]:
+        """(first, last) log time in ns; (0, 0) for an empty bag."""
+        ranges = [f.time_range for f in self._files if f.time_range is not None]
+        return (min(r[0] for r in ranges), max(r[1] for r in ranges)) if ranges else (0, 0)
+
+    # -- messages --------------------------------------------------------------------------------
+    def messages(self, topics: Iterable[str] | str | None = None, start_ns: int | None = None,
+                 stop_ns: int | None = None, *, decode: bool = True) -> Iterator[BagMessage]:
+        """Messages in log-time order, filtered by topic and by start <= log_time < stop.
+
+        Raises:
+            BagError: unknown topics requested; damage (on_error='raise'); a message that
+                cannot be decoded (unknown type, bad payload) when decode is true.
+        """
+        wanted_topics = self._resolve_topics(topics)
+        self.errors = []
+        sources = [self._file_messages(f, wanted_topics, start_ns, stop_ns) for f in self._files]
+        merged = heapq.merge(*sources) if len(sources) > 1 else sources[0] if sources else ()
+        for pending in merged:
+            mfile = self._files[pending.file_index]
+            ch = mfile.channels[pending.channel_id]
+            msg = None
+            if decode:
+                try:
+                    msg = self._decode(mfile, pending.channel_id, pending.data)
+                except BagError as err:
+                    if self._handle(err):
+                        return
+                    continue
+            yield BagMessage(ch.topic, msg, pending.log_time, pending.publish_time, ch.type,
+                             pending.data)
+
+    def _resolve_topics(self, topics: Iterable[str] | str | None) -> set[str] | None:
+        if topics is None:
+            return None
+        names = [topics] if isinstance(topics, str) else list(topics)
+        known = self.topics
+        resolved = set()
+        for name in names:
+            if name in known:
+                resolved.add(name)
+            elif ('/' + name.lstrip('/')) in known:
+                resolved.add('/' + name.lstrip('/'))
+            elif name.lstrip('/') in known:
+                resolved.add(name.lstrip('/'))
+            else:
+                msg = f'topic {name!r} is not in bag {self.path}; it has {sorted(known)}'
+                raise BagError(msg)
+        return resolved
+
+    def _handle(self, err: BagError) -> bool:
+        """Apply on_error; True means stop iterating."""
+        if self.on_error == 'raise':
+            raise err
+        self.errors.append(err)
+        return self.on_error == 'stop'
+
+    def _file_messages(self, mfile: _McapFile, topics: set[str] | None, start: int | None,
+                       stop: int | None) -> Iterator[_Pending]:
+        wanted = {cid for cid, ch in mfile.channels.items() if topics is None or ch.topic in topics}
+        if not wanted:
+            return
+
+        def keep(m: Message) -> bool:
+            return (m.channel_id in wanted and (start is None or m.log_time >= start)
+                    and (stop is None or m.log_time < stop))
+
+        heap: list[_Pending] = []
+        order = 0
+        if mfile.indexed:
+            chunks = [c for c in mfile.summary.chunk_indexes
+                      if (start is None or c.message_end_time >= start)
+                      and (stop is None or c.message_start_time < stop)
+                      and (not c.message_index_offsets or wanted & set(c.message_index_offsets))]
+            chunks.sort(key=lambda c: (c.message_start_time, c.chunk_start_offset))
+            sources = ((c.message_start_time, c.chunk_start_offset) for c in chunks)
+        else:
+            sources = None
+        if sources is not None:
+            for chunk_start, chunk_offset in sources:
+                while heap and heap[0].log_time < chunk_start:
+                    yield heapq.heappop(heap)
+                try:
+                    opcode, body, _ = mfile._read_record(chunk_offset)
+                    if opcode != Opcode.CHUNK:
+                        raise mfile._damaged(chunk_offset, f'expected a CHUNK record, found '
+                                             f'{_opcode_name(opcode)} (bad chunk index)')
+                    records = mfile._chunk_messages(body, chunk_offset)
+                except BagError as err:
+                    if self.on_error == 'skip':
+                        self.errors.append(err)
+                        continue
+                    while heap:
+                        yield heapq.heappop(heap)
+                    if self._handle(err):
+                        return
+                    continue
+                for m in records:
+                    if keep(m):
+                        heapq.heappush(heap, _Pending(m.log_time, order, mfile.index, m.channel_id,
+                                                      m.publish_time, m.data, chunk_offset))
+                        order += 1
+        else:
+            try:
+                last_offset = -1
+                for m, offset in mfile._scan_messages(wanted):
+                    if offset != last_offset:
+                        # A new record: what is older than its first message is final (chunks
+                        # of a sequential writer start in non-decreasing time).
+                        while heap and heap[0].log_time < m.log_time:
+                            yield heapq.heappop(heap)
+                        last_offset = offset
+                    if keep(m):
+                        heapq.heappush(heap, _Pending(m.log_time, order, mfile.index, m.channel_id,
+                                                      m.publish_time, m.data, offset))
+                        order += 1
+            except BagError as err:
+                while heap:
+                    yield heapq.heappop(heap)
+                self._handle(err)
+                return
+        while heap:
+            yield heapq.heappop(heap)
+
+    # -- decoding --------------------------------------------------------------------------------
+    def _decode(self, mfile: _McapFile, channel_id: int, data: bytes) -> Any:
+        key = (mfile.index, channel_id)
+        decoder = self._decoders.get(key)
+        ch = mfile.channels[channel_id]
+        if decoder is None:
+            decoder = self._decoders[key] = self._make_decoder(mfile, ch)
+        try:
+            return decoder(data)
+        except Exception as err:  # noqa: BLE001  (any CDR failure: a bad payload)
+            msg = (f'{mfile.path}: cannot decode a {ch.type} message on {ch.topic} '
+                   f'({len(data)} bytes): {type(err).__name__}: {err}')
+            raise BagError(msg) from err
+
+    def _make_decoder(self, mfile: _McapFile, ch: _Channel) -> Callable[[bytes], Any]:
+        if not ch.type:
+            raise BagError(f'{mfile.path}: channel {ch.topic} has no schema; cannot decode')
+        installed_error: BagError | None = None
+        if self.decoder in ('auto', 'installed'):
+            try:
+                cls = message_class(ch.type)
+            except BagError as err:
+                installed_error = err
+            else:
+                from rclpy.serialization import deserialize_message
+
+                return lambda data: deserialize_message(data, cls)
+            if self.decoder == 'installed':
+                raise BagError(f'{mfile.path}: topic {ch.topic}: {installed_error}')
+        try:
+            return _schema_decoder(ch.type, ch.schema_encoding, ch.schema_text)
+        except Exception as err:  # noqa: BLE001  (mcap_ros2 parser errors)
+            why = f'{installed_error}; ' if installed_error else ''
+            msg = (f'{mfile.path}: topic {ch.topic}: cannot decode type {ch.type!r}: {why}'
+                   f'its {ch.schema_encoding or "empty"} schema is not usable '
+                   f'({type(err).__name__}: {err})')
+            raise BagError(msg) from err
+
+
+def _schema_decoder(type_name: str, encoding: str, text: str) -> Callable[[bytes], Any]:
+    """A decoder built from the bag's own schema text (mcap_ros2 dynamic classes)."""
+    from mcap_ros2._dynamic import generate_dynamic
+
+    if encoding != 'ros2msg':
+        raise BagError(f'schema encoding {encoding!r} (only ros2msg is supported)')
+    match = _SRV_EVENT.match(type_name)
+    if match and re.search(r'^---\s*$', text, re.MULTILINE):
+        name, text = _service_event_definition(match.group(1), match.group(3), text)
+    else:
+        name = type_name
+    return generate_dynamic(name, text)[name]
+
+
+def _service_event_definition(pkg: str, srv: str, srv_text: str) -> tuple[str, str]:
+    """ros2msg text for a service event whose schema holds the raw .srv (rosbag2 2023 bags).
+
+    Layout (service_msgs): ServiceEventInfo info, X_Request[<=1] request,
+    X_Response[<=1] response. Names are aliased without '_', which mcap_ros2 refuses.
+    """
+    parts = re.split(r'^---\s*$', srv_text, maxsplit=1, flags=re.MULTILINE)
+    request, response = parts[0], parts[1] if len(parts) > 1 else ''
+    info_path = interface_file('service_msgs/msg/ServiceEventInfo')
+    if info_path is None:
+        raise BagError('service_msgs/msg/ServiceEventInfo.msg is not installed')
+    sep = '=' * 80 + '\n'
+    name = f'{pkg}/msg/{srv}Event'
+    text = (f'service_msgs/ServiceEventInfo info\n{pkg}/{srv}Request[<=1] request\n'
+            f'{pkg}/{srv}Response[<=1] response\n'
+            f'{sep}MSG: service_msgs/ServiceEventInfo\n{info_path.read_text()}\n'
+            f'{sep}MSG: {pkg}/{srv}Request\n{request}\n'
+            f'{sep}MSG: {pkg}/{srv}Response\n{response}\n')
+    return name, text
