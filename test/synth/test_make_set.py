@@ -1,0 +1,25 @@
+"""make_set writes Middlebury 2014 scene folders that read back exactly."""
+
+import cv2
+import numpy as np
+
+from orstereo_ros.pfm import read_pfm
+from orstereo_ros.synth import render_pair
+from orstereo_ros.synth.make_set import main
+
+
+def test_make_set_writes_middlebury_folders_matching_the_rendered_pair(tmp_path):
+    main(['--out', str(tmp_path), '--count', '2', '--height', '48', '--width', '64',
+          '--max-disparity', '30', '--seed', '11'])
+    folders = sorted(p.name for p in tmp_path.iterdir())
+    assert folders == ['synth_000011', 'synth_000012']
+    scene = tmp_path / 'synth_000011'
+    pair = render_pair(11, 48, 64, 30)
+    np.testing.assert_array_equal(cv2.imread(str(scene / 'im0.png'))[:, :, ::-1], pair.left)
+    np.testing.assert_array_equal(read_pfm(scene / 'disp0GT.pfm'), pair.disp_left)
+    np.testing.assert_array_equal(read_pfm(scene / 'disp1GT.pfm'), pair.disp_right)
+    mask = cv2.imread(str(scene / 'mask0nocc.png'), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(mask == 128, pair.occlusion)
+    assert set(np.unique(mask)) <= {128, 255}
+    calib = (scene / 'calib.txt').read_text()
+    assert 'width=64' in calib and 'height=48' in calib and 'baseline=' in calib
