@@ -44,7 +44,7 @@ class RenderConfig:
     nearest shape reaches 0.9-1.0 x dmax.
     """
 
-    num_shapes: tuple[int, int] = (3, 14)
+    num_shapes: tuple[int, int] = (5, 20)
     disparity_fraction: tuple[float, float] = (0.3, 1.0)
     background_fraction: tuple[float, float] = (0.0, 0.3)
     background_fraction_max: float = 0.45
@@ -244,7 +244,7 @@ def _shape_mask(rng: np.random.Generator, kind: str, size: float, config: Render
             pts = np.round(p * _ONE).astype(np.int32)
             cv2.polylines(mask, [pts], False, 255, max(1, int(round(thick))), cv2.LINE_AA, _SHIFT)
         return mask.astype(np.float32) / 255.0
-    r = size * _loguniform(rng, 0.03, 0.35)
+    r = size * _loguniform(rng, 0.03, 0.45)
     box = int(math.ceil(2 * r)) + 6
     centre = np.array([box / 2.0, box / 2.0])
     mask = np.zeros((box, box), np.uint8)
