@@ -5,12 +5,12 @@ bars, wires and random blobs). Each layer is a texture and an alpha mask in left
 coordinates plus a planar disparity field d = a + b·x + c·y (left-view pixels, positive,
 x_right = x_left - d). The left view paints each layer at its own pixels; the right view paints
 each layer at x_r = x_l - d, solving the plane for the right view,
-d_r(x_r, y) = (a + b·x_r + c·y) / (1 - b), and sampling mask and texture at
-x_l = x_r + d_r with bilinear interpolation (cv2.remap), so disparities are real valued and
-both views agree to sub-pixel accuracy. Painting is back to front with a disparity test (a
-layer covers a pixel only where it is nearer, i.e. its disparity is larger), which makes the
-result a true rendering of planar 3-D patches: occlusion order and disparity always agree,
-even where slanted layers interpenetrate.
+d_r(x_r, y) = (a + b·x_r + c·y) / (1 - b), and sampling mask and texture at x_l = x_r + d_r
+(cv2.remap: bicubic texture, bilinear alpha, nearest-pixel coverage), so disparities are real
+valued and both views agree to sub-pixel accuracy. Painting is back to front with a disparity
+test (a layer covers a pixel only where it is nearer, i.e. its disparity is larger), which
+makes the result a true rendering of planar 3-D patches: occlusion order and disparity always
+agree, even where slanted layers interpenetrate.
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ def render_layers(layers: Sequence[Layer], height: int, width: int
                 map_x = (xs + d - layer.x0).astype(np.float32)
                 map_y = np.ascontiguousarray(
                     np.broadcast_to((ys - layer.y0).astype(np.float32), map_x.shape))
-                tex = cv2.remap(layer.texture, map_x, map_y, cv2.INTER_LINEAR,
+                tex = cv2.remap(layer.texture, map_x, map_y, cv2.INTER_CUBIC,
                                 borderMode=cv2.BORDER_REPLICATE)
                 alpha = cover = None
                 if layer.mask is not None:

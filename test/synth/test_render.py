@@ -22,7 +22,7 @@ def _warp_right_to_left(right: np.ndarray, disp_left: np.ndarray) -> np.ndarray:
     h, w = disp_left.shape
     map_x = (np.arange(w, dtype=np.float32)[None, :] - disp_left).astype(np.float32)
     map_y = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
-    return cv2.remap(right.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR)
+    return cv2.remap(right.astype(np.float32), map_x, map_y, cv2.INTER_CUBIC)
 
 
 def _right_at_match(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
@@ -37,7 +37,8 @@ def test_right_image_warped_by_left_disparity_reproduces_left_where_visible(seed
     visible = ~pair.occlusion
     err = np.abs(_warp_right_to_left(pair.right, pair.disp_left) - pair.left).mean(axis=2)
     assert visible.mean() > 0.4
-    assert err[visible].mean() < 3.0
+    assert err[visible].mean() < 2.5  # grey levels; mostly anti-aliased edges
+    assert np.median(err[visible]) < 1.0
 
 
 @pytest.mark.parametrize('seed', [0, 1, 2, 3])
