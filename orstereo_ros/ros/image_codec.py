@@ -1,0 +1,233 @@
+"""sensor_msgs/Image <-> numpy (no cv_bridge): row padding, byte order, bayer demosaicing.
+
+Decoding is duck-typed (`height`, `width`, `encoding`, `step`, `is_bigendian`, `data`), so
+rclpy messages and decoded bag messages (`data` as bytes) both work.
+"""
+
+from __future__ import annotations
+
+import array
+from typing import Any, NamedTuple
+
+import cv2
+import numpy as np
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
+
+from orstereo_ros.errors import InputError
+
+__all__ = ['ENCODINGS', 'image_to_numpy', 'image_to_rgb', 'make_header', 'numpy_to_image',
+           'to_time']
+
+
+class Encoding(NamedTuple):
+    """How one sensor_msgs/Image encoding lays out a pixel."""
+
+    dtype: np.dtype
+    channels: int
+
+
+def _enc(dtype: Any, channels: int) -> Encoding:
+    return Encoding(np.dtype(dtype), channels)
+
+
+# name -> layout (sensor_msgs/image_encodings.hpp names).
+ENCODINGS: dict[str, Encoding] = {
+    'rgb8': _enc(np.uint8, 3), 'bgr8': _enc(np.uint8, 3),
+    'rgba8': _enc(np.uint8, 4), 'bgra8': _enc(np.uint8, 4),
+    'rgb16': _enc(np.uint16, 3), 'bgr16': _enc(np.uint16, 3),
+    'rgba16': _enc(np.uint16, 4), 'bgra16': _enc(np.uint16, 4),
+    'mono8': _enc(np.uint8, 1), 'mono16': _enc(np.uint16, 1),
+    '8UC1': _enc(np.uint8, 1), '8UC3': _enc(np.uint8, 3), '8UC4': _enc(np.uint8, 4),
+    '16UC1': _enc(np.uint16, 1), '16SC1': _enc(np.int16, 1),
+    '32FC1': _enc(np.float32, 1), '64FC1': _enc(np.float64, 1),
+}
+# Bayer pattern (of the top-left 2x2) -> OpenCV code giving RGB. OpenCV names a pattern by the
+# second row's middle pixels, hence RGGB -> BayerBG (as cv_bridge maps it).
+_BAYER_TO_RGB = {
+    'rggb': cv2.COLOR_BayerBG2RGB, 'bggr': cv2.COLOR_BayerRG2RGB,
+    'gbrg': cv2.COLOR_BayerGR2RGB, 'grbg': cv2.COLOR_BayerGB2RGB,
+}
+for _pattern in _BAYER_TO_RGB:
+    ENCODINGS[f'bayer_{_pattern}8'] = _enc(np.uint8, 1)
+    ENCODINGS[f'bayer_{_pattern}16'] = _enc(np.uint16, 1)
+
+
+def _layout(encoding: str) -> Encoding:
+    try:
+        return ENCODINGS[encoding]
+    except KeyError:
+        msg = (f'encoding: unsupported image encoding {encoding!r}; '
+               f'expected one of {sorted(ENCODINGS)}')
+        raise InputError(msg) from None
+
+
+def _is_bayer(encoding: str) -> bool:
+    return encoding.startswith('bayer_')
+
+
+def _data_buffer(data: Any) -> np.ndarray:
+    """Zero-copy uint8 view of a message's data (array.array, bytes, memoryview, ndarray)."""
+    if isinstance(data, np.ndarray):
+        return data.reshape(-1).view(np.uint8)
+    try:
+        return np.frombuffer(data, dtype=np.uint8)
+    except TypeError:
+        return np.asarray(data, dtype=np.uint8)  # a list of ints
+
+
+def image_to_numpy(msg: Any, *, debayer: bool = True) -> np.ndarray:
+    """Decode a sensor_msgs/Image.
+
+    Returns:
+        (H, W) for single-channel encodings, (H, W, C) otherwise, in the encoding's own channel
+        order and dtype (native byte order). A zero-copy view of `msg.data` (it shares memory
+        with the message) when the data is little-endian or 8-bit; a copy when it must be
+        byte-swapped or demosaiced.
+        Bayer encodings come back as demosaiced (H, W, 3) RGB unless `debayer=False`.
+    Raises:
+        InputError (a ValueError): unsupported encoding, step shorter than a row, or a data
+            length other than height * step.
+    """
+    encoding = str(msg.encoding)
+    layout = _layout(encoding)
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    row_bytes = width * layout.channels * layout.dtype.itemsize
+    if step < row_bytes:
+        msg_ = (f'step: {step} bytes is shorter than a row of {width} px {encoding} '
+                f'({row_bytes} bytes)')
+        raise InputError(msg_)
+    buf = _data_buffer(msg.data)
+    if buf.size != height * step:
+        msg_ = (f'data: length {buf.size} does not match height * step = {height} * {step} '
+                f'= {height * step} ({encoding}, width {width})')
+        raise InputError(msg_)
+    dtype = layout.dtype
+    swap = dtype.itemsize > 1 and bool(msg.is_bigendian)
+    if swap:
+        dtype = dtype.newbyteorder('>')
+    rows = buf.reshape(height, step)[:, :row_bytes]
+    arr = rows.view(dtype) if row_bytes else np.empty((height, 0), dtype)
+    arr = arr.reshape((height, width) if layout.channels == 1 else
+                      (height, width, layout.channels))
+    if swap:
+        arr = arr.astype(layout.dtype)
+    if debayer and _is_bayer(encoding):
+        pattern = encoding[len('bayer_'):].rstrip('0123456789')
+        arr = cv2.cvtColor(np.ascontiguousarray(arr), _BAYER_TO_RGB[pattern])
+    return arr
+
+
+def image_to_rgb(msg: Any) -> np.ndarray:
+    """Decode an Image for the stereo engine: (H, W, 3) RGB for colour and bayer encodings
+    (alpha dropped), (H, W) for mono / 16-bit / float single-channel encodings."""
+    arr = image_to_numpy(msg)
+    encoding = str(msg.encoding)
+    if arr.ndim == 2:
+        return arr
+    if encoding.startswith('bgra'):
+        return cv2.cvtColor(np.ascontiguousarray(arr), cv2.COLOR_BGRA2RGB)
+    if encoding.startswith('bgr'):
+        return cv2.cvtColor(np.ascontiguousarray(arr), cv2.COLOR_BGR2RGB)
+    if arr.shape[2] == 4:
+        return cv2.cvtColor(np.ascontiguousarray(arr), cv2.COLOR_RGBA2RGB)
+    return arr
+
+
+def to_time(stamp: Any) -> Time:
+    """builtin_interfaces/Time from an int (ns since epoch), a Time or an rclpy Time."""
+    if isinstance(stamp, Time):
+        return Time(sec=stamp.sec, nanosec=stamp.nanosec)
+    if hasattr(stamp, 'to_msg'):
+        return stamp.to_msg()
+    if isinstance(stamp, (int, np.integer)):
+        ns = int(stamp)
+        if ns < 0:
+            raise InputError(f'stamp: expected nanoseconds >= 0, got {ns}')
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    raise InputError(f'stamp: expected int nanoseconds or a Time, got {type(stamp).__name__}')
+
+
+def make_header(header: Header | None = None, frame_id: str | None = None,
+                stamp: Any = None) -> Header:
+    """A new Header: a copy of `header` with frame_id / stamp replaced when given."""
+    out = Header()
+    if header is not None:
+        out.frame_id = header.frame_id
+        out.stamp = to_time(header.stamp)
+    if frame_id is not None:
+        out.frame_id = frame_id
+    if stamp is not None:
+        out.stamp = to_time(stamp)
+    return out
+
+
+def allocate_bytes(nbytes: int) -> tuple[array.array, np.ndarray]:
+    """A zero-filled array.array('B') (what rclpy stores in uint8[] fields) and a writable
+    numpy view of it, so that a message's data can be written in place without a copy."""
+    buf = array.array('B', b'\0') * nbytes if nbytes else array.array('B')
+    view = np.frombuffer(buf, dtype=np.uint8) if nbytes else np.empty(0, np.uint8)
+    return buf, view
+
+
+def set_data(msg: Any, data: array.array) -> None:
+    """Store an array.array('B') in a message's uint8[] field without a copy.
+
+    The generated setter copies the whole buffer (array.array('B', value)) unless
+    ROS_PYTHON_CHECK_FIELDS is set, which costs ~0.1 s for a 4K point cloud; the generated
+    classes keep the field in the `_data` slot, so store it there (the type is the one the
+    setter would produce).
+    """
+    if isinstance(data, array.array) and data.typecode == 'B' and hasattr(msg, '_data'):
+        msg._data = data
+    else:
+        msg.data = data
+
+
+def numpy_to_image(array_: np.ndarray, encoding: str, header: Header | None = None,
+                   frame_id: str | None = None, stamp: Any = None, *, step: int | None = None,
+                   is_bigendian: bool = False) -> Image:
+    """Encode an array as a sensor_msgs/Image.
+
+    Args:
+        array_: (H, W) or (H, W, C) with the encoding's dtype and channel count (bayer:
+            the raw (H, W) mosaic).
+        encoding: a key of ENCODINGS.
+        header, frame_id, stamp: see make_header; stamp is int ns or a Time.
+        step: row length in bytes (>= the packed row; extra bytes are zero padding).
+        is_bigendian: write multi-byte samples big-endian (mostly for tests).
+    Raises:
+        InputError: unsupported encoding, or an array whose dtype / shape does not fit it.
+    """
+    layout = _layout(encoding)
+    arr = np.asarray(array_)
+    expected_ndim = 2 if layout.channels == 1 else 3
+    if arr.ndim == 3 and layout.channels == 1 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim != expected_ndim or (expected_ndim == 3 and arr.shape[2] != layout.channels):
+        msg = (f'array: shape {arr.shape} does not fit encoding {encoding!r} '
+               f'({layout.channels} channel(s))')
+        raise InputError(msg)
+    if arr.dtype != layout.dtype:
+        msg = (f'array: dtype {arr.dtype} does not fit encoding {encoding!r} '
+               f'(expected {layout.dtype})')
+        raise InputError(msg)
+    height, width = arr.shape[:2]
+    row_bytes = width * layout.channels * layout.dtype.itemsize
+    step = row_bytes if step is None else int(step)
+    if step < row_bytes:
+        raise InputError(f'step: {step} bytes is shorter than a row ({row_bytes} bytes)')
+    data, view = allocate_bytes(height * step)
+    if row_bytes and height:
+        dtype = layout.dtype.newbyteorder('>') if is_bigendian else layout.dtype.newbyteorder('<')
+        target = view.reshape(height, step)[:, :row_bytes].view(dtype).reshape(arr.shape)
+        target[...] = arr
+    msg = Image()
+    msg.header = make_header(header, frame_id, stamp)
+    msg.height, msg.width = height, width
+    msg.encoding = encoding
+    msg.is_bigendian = 1 if is_bigendian else 0
+    msg.step = step
+    set_data(msg, data)
+    return msg

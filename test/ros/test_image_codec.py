@@ -1,0 +1,168 @@
+"""sensor_msgs/Image <-> numpy: every encoding, row padding, byte order, bayer, bad input."""
+
+from __future__ import annotations
+
+import array
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Image
+
+from orstereo_ros.errors import InputError
+from orstereo_ros.ros.image_codec import (
+    ENCODINGS,
+    image_to_numpy,
+    image_to_rgb,
+    numpy_to_image,
+)
+
+H, W = 5, 7
+
+
+def sample(encoding: str, seed: int = 0) -> np.ndarray:
+    layout = ENCODINGS[encoding]
+    shape = (H, W) if layout.channels == 1 else (H, W, layout.channels)
+    rng = np.random.default_rng(seed)
+    if layout.dtype.kind == 'f':
+        return rng.normal(0, 100, shape).astype(layout.dtype)
+    info = np.iinfo(layout.dtype)
+    return rng.integers(info.min, info.max, shape, endpoint=True).astype(layout.dtype)
+
+
+@pytest.mark.parametrize('encoding', sorted(ENCODINGS))
+@pytest.mark.parametrize('pad', [0, 3])
+@pytest.mark.parametrize('big', [False, True])
+def test_every_encoding_round_trips_with_padding_and_byte_order(encoding, pad, big):
+    arr = sample(encoding)
+    row = arr[0].nbytes
+    msg = numpy_to_image(arr, encoding, frame_id='cam', stamp=1_000_000_123,
+                         step=row + pad, is_bigendian=big)
+    assert (msg.height, msg.width, msg.step, msg.encoding) == (H, W, row + pad, encoding)
+    assert len(msg.data) == H * (row + pad)
+    assert msg.is_bigendian == int(big)
+    assert (msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec) == ('cam', 1, 123)
+    out = image_to_numpy(msg, debayer=False)
+    assert out.dtype == arr.dtype and out.dtype.isnative
+    np.testing.assert_array_equal(out, arr)
+
+
+def test_big_endian_16_bit_bytes_are_most_significant_first():
+    msg = numpy_to_image(np.array([[0x0102, 0xA0B0]], dtype=np.uint16), 'mono16',
+                         is_bigendian=True)
+    assert bytes(msg.data) == b'\x01\x02\xa0\xb0'
+    little = numpy_to_image(np.array([[0x0102]], dtype=np.uint16), '16UC1')
+    assert bytes(little.data) == b'\x02\x01'
+
+
+def test_big_endian_float_is_decoded_from_hand_written_bytes():
+    msg = Image(height=1, width=2, encoding='32FC1', is_bigendian=1, step=8,
+                data=array.array('B', np.array([1.5, -2.25], dtype='>f4').tobytes()))
+    np.testing.assert_array_equal(image_to_numpy(msg), np.array([[1.5, -2.25]], np.float32))
+
+
+def test_decoding_is_a_zero_copy_view_when_the_layout_allows():
+    arr = sample('rgb8')
+    msg = numpy_to_image(arr, 'rgb8', step=W * 3 + 5)
+    out = image_to_numpy(msg)
+    assert np.shares_memory(out, np.frombuffer(msg.data, np.uint8))
+    assert out.shape == (H, W, 3)
+
+
+def test_padding_bytes_are_zero_and_survive_serialization():
+    arr = sample('mono8')
+    msg = numpy_to_image(arr, 'mono8', step=W + 4)
+    rows = np.frombuffer(msg.data, np.uint8).reshape(H, W + 4)
+    assert not rows[:, W:].any()
+    again = deserialize_message(serialize_message(msg), Image)
+    np.testing.assert_array_equal(image_to_numpy(again), arr)
+
+
+def test_decoding_accepts_bytes_data_from_a_bag_reader():
+    arr = sample('bgr8')
+    msg = numpy_to_image(arr, 'bgr8')
+
+    class Decoded:  # what a bag decoder hands back: data as bytes
+        height, width, encoding, is_bigendian, step = H, W, 'bgr8', 0, W * 3
+        data = bytes(msg.data)
+
+    np.testing.assert_array_equal(image_to_numpy(Decoded()), arr)
+
+
+@pytest.mark.parametrize(('encoding', 'swap'), [
+    ('rgb8', False), ('bgr8', True), ('rgba8', False), ('bgra8', True)])
+def test_image_to_rgb_returns_rgb_without_alpha(encoding, swap):
+    arr = sample(encoding)
+    rgb = image_to_rgb(numpy_to_image(arr, encoding))
+    expected = arr[..., :3][..., ::-1] if swap else arr[..., :3]
+    assert rgb.shape == (H, W, 3)
+    np.testing.assert_array_equal(rgb, expected)
+
+
+@pytest.mark.parametrize('encoding', ['mono8', 'mono16', '16UC1', '32FC1'])
+def test_image_to_rgb_keeps_single_channel_images_2d(encoding):
+    arr = sample(encoding)
+    np.testing.assert_array_equal(image_to_rgb(numpy_to_image(arr, encoding)), arr)
+
+
+def mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
+    """Sample an RGB image with a 2x2 Bayer pattern ('rggb' = R at (0, 0))."""
+    index = {'r': 0, 'g': 1, 'b': 2}
+    raw = np.empty(rgb.shape[:2], rgb.dtype)
+    for k, (dy, dx) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+        raw[dy::2, dx::2] = rgb[dy::2, dx::2, index[pattern[k]]]
+    return raw
+
+
+@pytest.mark.parametrize('pattern', ['rggb', 'bggr', 'gbrg', 'grbg'])
+def test_bayer_is_demosaiced_to_the_right_colours(pattern):
+    h, w = 16, 20
+    rgb = np.empty((h, w, 3), np.uint8)  # distinct flat colours per channel
+    rgb[..., 0], rgb[..., 1], rgb[..., 2] = 200, 120, 40
+    msg = numpy_to_image(mosaic(rgb, pattern), f'bayer_{pattern}8')
+    out = image_to_numpy(msg)
+    assert out.shape == (h, w, 3)
+    # away from the border the flat colours come back exactly
+    np.testing.assert_array_equal(out[2:-2, 2:-2], rgb[2:-2, 2:-2])
+    np.testing.assert_array_equal(image_to_rgb(msg)[4, 4], [200, 120, 40])
+
+
+def test_bayer16_is_demosaiced_keeping_16_bits():
+    rgb = np.empty((8, 8, 3), np.uint16)
+    rgb[..., 0], rgb[..., 1], rgb[..., 2] = 60000, 30000, 1000
+    out = image_to_numpy(numpy_to_image(mosaic(rgb, 'rggb'), 'bayer_rggb16', is_bigendian=True))
+    assert out.dtype == np.uint16
+    np.testing.assert_array_equal(out[3, 3], [60000, 30000, 1000])
+
+
+def test_unsupported_encoding_is_named():
+    msg = Image(height=1, width=1, encoding='yuv422', step=2, data=array.array('B', b'ab'))
+    with pytest.raises(ValueError, match=r"encoding: unsupported image encoding 'yuv422'"):
+        image_to_numpy(msg)
+    with pytest.raises(InputError, match=r"unsupported image encoding 'nv12'"):
+        numpy_to_image(np.zeros((2, 2), np.uint8), 'nv12')
+
+
+def test_data_length_that_disagrees_with_height_and_step_is_named():
+    msg = numpy_to_image(sample('rgb8'), 'rgb8')
+    msg.data = msg.data[:-1]
+    pattern = r'data: length 104 does not match height \* step = 5 \* 21 = 105'
+    with pytest.raises(ValueError, match=pattern):
+        image_to_numpy(msg)
+
+
+def test_step_shorter_than_a_row_is_named():
+    msg = numpy_to_image(sample('mono16'), 'mono16')
+    msg.step = 13
+    pattern = r'step: 13 bytes is shorter than a row of 7 px mono16 \(14 bytes\)'
+    with pytest.raises(ValueError, match=pattern):
+        image_to_numpy(msg)
+    with pytest.raises(InputError, match=r'step: 10 bytes is shorter than a row \(14 bytes\)'):
+        numpy_to_image(sample('mono16'), 'mono16', step=10)
+
+
+def test_array_that_does_not_fit_the_encoding_is_named():
+    with pytest.raises(InputError, match=r"dtype float32 does not fit encoding 'rgb8'"):
+        numpy_to_image(np.zeros((2, 2, 3), np.float32), 'rgb8')
+    with pytest.raises(InputError, match=r"shape \(2, 2\) does not fit encoding 'rgb8'"):
+        numpy_to_image(np.zeros((2, 2), np.uint8), 'rgb8')
