@@ -12,6 +12,7 @@ from typing import Any
 import yaml
 from mcap.writer import CompressionType, Writer
 
+from orstereo_ros.bag.cdr import serialize
 from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata, FileInfo, TopicMetadata
 from orstereo_ros.bag.msgdefs import full_definition_text, normalize_type_name, type_hash
 from orstereo_ros.bag.msgdefs import type_name_of as _type_name_of
@@ -156,20 +157,24 @@ class BagWriter:
     # -- messages ------------------------------------------------------------------------------
     def write(self, topic: str, msg: Any, log_time_ns: int | None = None,
               publish_time_ns: int | None = None) -> None:
-        """Serialise an rclpy message to CDR and write it.
+        """Serialise an rclpy message to canonical CDR (zeroed padding) and write it.
 
         log_time_ns (what `ros2 bag play` schedules by) defaults to header.stamp, and
         publish_time_ns to log_time_ns.
         """
-        from rclpy.serialization import serialize_message
-
         self._check_open()
         topic = _qualify(topic)
+        type_name = _type_name_of(msg)
         if topic not in self._topics:
-            self.add_topic(topic, _type_name_of(msg))
+            self.add_topic(topic, type_name)
+        elif self._topics[topic].meta.type != type_name:
+            msg_text = (f'topic {topic} already registered with type '
+                        f'{self._topics[topic].meta.type}, got a {type_name} message')
+            raise BagError(msg_text)
         if log_time_ns is None:
             log_time_ns = stamp_ns(msg)
-        self.write_serialized(topic, serialize_message(msg), log_time_ns, publish_time_ns)
+        data = serialize(msg, type_name)
+        self.write_serialized(topic, data, log_time_ns, publish_time_ns)
 
     def write_serialized(self, topic: str, data: bytes, log_time_ns: int,
                          publish_time_ns: int | None = None) -> None:

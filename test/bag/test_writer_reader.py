@@ -1,0 +1,189 @@
+"""Writer -> reader round trips, and our bags read by the independent mcap_ros2 decoder."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.serialization import deserialize_message, serialize_message
+
+from orstereo_ros.bag.cdr import serialize
+from orstereo_ros.bag.metadata import BagMetadata
+from orstereo_ros.bag.msgdefs import full_definition_text
+from orstereo_ros.bag.qos import SENSOR_DATA, parse_profiles
+from orstereo_ros.bag.reader import BagReader
+from orstereo_ros.bag.writer import BagWriter
+from orstereo_ros.errors import BagError
+
+
+@pytest.mark.parametrize('compression', ['none', 'zstd', 'lz4'])
+def test_stereo_messages_round_trip_byte_identical(tmp_path, stereo_messages, compression):
+    out = tmp_path / 'bag.mcap'
+    with BagWriter(out, compression=compression, chunk_size=2000) as writer:
+        for topic, msg in stereo_messages:
+            writer.write(topic, msg)
+    with BagReader(out) as reader:
+        got = list(reader.messages())
+    assert len(got) == len(stereo_messages) == 18
+    # Equal stamps keep write order (stable merge), so the sequences line up one to one.
+    for (topic, msg), item in zip(stereo_messages, got, strict=True):
+        assert item.topic == topic
+        assert type(item.msg) is type(msg)
+        # Our payloads are canonical CDR: re-serialising the decoded message gives the same
+        # bytes, and rclpy decodes them to what it decodes from its own serialisation.
+        assert serialize(item.msg, item.type) == serialize(msg, item.type) == item.data
+        assert item.msg == deserialize_message(serialize_message(msg), type(msg))
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        assert item.log_time_ns == item.publish_time_ns == stamp
+
+
+def test_writer_uses_rosbag2_schema_and_channel_conventions(tmp_path, stereo_messages):
+    out = tmp_path / 'bag.mcap'
+    with BagWriter(out) as writer:
+        writer.add_topic('/left/image_rect', 'sensor_msgs/msg/Image', SENSOR_DATA)
+        for topic, msg in stereo_messages:
+            writer.write(topic, msg)
+    with open(out, 'rb') as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == 'ros2'
+        summary = reader.get_summary()
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert sorted(schemas) == ['sensor_msgs/msg/CameraInfo', 'sensor_msgs/msg/Image',
+                                   'sensor_msgs/msg/PointCloud2', 'stereo_msgs/msg/DisparityImage']
+        assert all(s.encoding == 'ros2msg' for s in schemas.values())
+        disp_text = schemas['stereo_msgs/msg/DisparityImage'].data.decode()
+        assert disp_text == full_definition_text('stereo_msgs/msg/DisparityImage')
+        assert [line for line in disp_text.splitlines() if line.startswith('MSG: ')] == [
+            'MSG: sensor_msgs/Image', 'MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time',
+            'MSG: sensor_msgs/RegionOfInterest']
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert all(c.message_encoding == 'cdr' for c in channels.values())
+        left_qos = yaml.safe_load(channels['/left/image_rect'].metadata['offered_qos_profiles'])
+        assert left_qos[0]['reliability'] == 'best_effort' and left_qos[0]['depth'] == 5
+        assert left_qos[0]['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
+        assert channels['/disparity'].metadata['topic_type_hash'].startswith('RIHS01_')
+        meta = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+        assert len(meta) == 1
+        embedded = yaml.safe_load(meta[0].metadata['serialized_metadata'])
+        assert embedded['version'] == 9 and embedded['message_count'] == 18
+
+
+def test_independent_mcap_ros2_decoder_reads_our_bag(tmp_path, stereo_messages):
+    out = tmp_path / 'bag.mcap'
+    with BagWriter(out, compression='zstd') as writer:
+        for topic, msg in stereo_messages:
+            writer.write(topic, msg)
+    with open(out, 'rb') as f:
+        decoded = list(make_reader(f, decoder_factories=[DecoderFactory()])
+                       .iter_decoded_messages(log_time_order=True))
+    assert len(decoded) == 18
+    by_topic = {}
+    for schema, channel, message, obj in decoded:
+        by_topic.setdefault(channel.topic, []).append(obj)
+    disp = by_topic['/disparity'][0]
+    assert disp.f == pytest.approx(100.0) and disp.image.encoding == '32FC1'
+    assert disp.image.data == stereo_messages[4][1].image.data.tobytes()
+    cloud = by_topic['/points2'][2]
+    assert [f.name for f in cloud.fields] == ['x', 'y', 'z', 'rgb'] and cloud.point_step == 16
+    info = by_topic['/right/camera_info'][1]
+    assert list(info.p)[3] == pytest.approx(-10.0)
+
+
+def test_bag_folder_gets_a_version_9_metadata_yaml(tmp_path, stereo_messages):
+    out = tmp_path / 'flight'
+    with BagWriter(out) as writer:
+        for topic, msg in stereo_messages:
+            writer.write(topic, msg)
+    assert sorted(p.name for p in out.iterdir()) == ['flight_0.mcap', 'metadata.yaml']
+    raw = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert raw['version'] == 9 and raw['storage_identifier'] == 'mcap'
+    assert raw['relative_file_paths'] == ['flight_0.mcap']
+    assert raw['starting_time']['nanoseconds_since_epoch'] == 1_700_000_000_000_000_000
+    assert raw['duration']['nanoseconds'] == 200_000_000
+    topic = raw['topics_with_message_count'][0]
+    assert isinstance(topic['topic_metadata']['offered_qos_profiles'], list)
+    meta = BagMetadata.load(out / 'metadata.yaml')
+    assert meta.message_count == 18
+    assert {t.name: t.message_count for t in meta.topics}['/points2'] == 3
+    with BagReader(out) as reader:
+        assert reader.message_count == 18
+        assert reader.time_range() == (1_700_000_000_000_000_000, 1_700_000_000_200_000_000)
+
+
+def test_reader_filters_by_topic_and_half_open_time_range(tmp_path, stereo_messages):
+    out = tmp_path / 'bag.mcap'
+    with BagWriter(out, chunk_size=1500) as writer:
+        for topic, msg in stereo_messages:
+            writer.write(topic, msg)
+    t0 = 1_700_000_000_000_000_000
+    with BagReader(out) as reader:
+        got = list(reader.messages('left/image_rect', start_ns=t0 + 100_000_000,
+                                   stop_ns=t0 + 200_000_000))
+        assert [(m.topic, m.log_time_ns) for m in got] == [('/left/image_rect',
+                                                            t0 + 100_000_000)]
+        assert [m.msg for m in reader.messages(['/points2'], decode=False)] == [None] * 3
+
+
+def test_reader_merges_out_of_order_writes_into_log_time_order(tmp_path):
+    from .conftest import make_image
+
+    out = tmp_path / 'bag.mcap'
+    stamps = [5, 1, 4, 2, 3]
+    with BagWriter(out, chunk_size=200) as writer:  # one message per chunk
+        for s in stamps:
+            writer.write('/img', make_image(s * 1000))
+    with BagReader(out) as reader:
+        assert [m.log_time_ns for m in reader.messages()] == [1000, 2000, 3000, 4000, 5000]
+
+
+def test_reader_raises_on_unknown_topic_naming_the_available_ones(tmp_path, stereo_messages):
+    out = tmp_path / 'bag.mcap'
+    with BagWriter(out) as writer:
+        writer.write(*stereo_messages[0])
+    with BagReader(out) as reader, pytest.raises(BagError, match=r"'/nope' is not in bag .*"
+                                                 r"\['/left/image_rect'\]"):
+        list(reader.messages('/nope'))
+
+
+def test_writer_refuses_to_overwrite_an_existing_path(tmp_path):
+    (tmp_path / 'x.mcap').write_bytes(b'keep me')
+    with pytest.raises(BagError, match='refusing to overwrite .*x.mcap'):
+        BagWriter(tmp_path / 'x.mcap')
+    assert (tmp_path / 'x.mcap').read_bytes() == b'keep me'
+
+
+def test_writer_closes_a_valid_bag_when_the_block_raises(tmp_path, stereo_messages):
+    out = tmp_path / 'crash.mcap'
+    with pytest.raises(RuntimeError, match='engine died'), BagWriter(out) as writer:
+        for topic, msg in stereo_messages[:4]:
+            writer.write(topic, msg)
+        raise RuntimeError('engine died')
+    with open(out, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == 4
+    with BagReader(out) as reader:
+        assert len(list(reader.messages())) == 4
+
+
+def test_writer_rejects_a_type_change_on_a_registered_topic(tmp_path, stereo_messages):
+    with BagWriter(tmp_path / 'b.mcap') as writer:
+        writer.write(*stereo_messages[0])
+        with pytest.raises(BagError, match='already registered with type sensor_msgs/msg/Image'):
+            writer.write('/left/image_rect', stereo_messages[1][1])
+
+
+def test_qos_parser_reads_int_and_named_enums_and_legacy_infinity():
+    old = ('- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n  deadline:\n'
+           '    sec: 2147483647\n    nsec: 4294967295\n  lifespan:\n    sec: 10\n    nsec: 0\n'
+           '  liveliness: 1\n  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n'
+           '  avoid_ros_namespace_conventions: false')
+    (p,) = parse_profiles(old)
+    assert (p.history, p.reliability, p.durability, p.liveliness) == (
+        'unknown', 'reliable', 'volatile', 'automatic')
+    assert p.deadline_ns == 9223372036854775807 and p.lifespan_ns == 10_000_000_000
+    assert p.liveliness_lease_duration_ns == 0
+    assert parse_profiles([SENSOR_DATA.to_dict()]) == [SENSOR_DATA]
+    assert parse_profiles('') == []
+    with pytest.raises(BagError, match="unknown enum name 'sometimes'"):
+        parse_profiles([{'reliability': 'sometimes'}])
