@@ -79,7 +79,7 @@ def test_independent_mcap_ros2_decoder_reads_our_bag(tmp_path, stereo_messages):
                        .iter_decoded_messages(log_time_order=True))
     assert len(decoded) == 18
     by_topic = {}
-    for schema, channel, message, obj in decoded:
+    for _schema, channel, _message, obj in decoded:
         by_topic.setdefault(channel.topic, []).append(obj)
     disp = by_topic['/disparity'][0]
     assert disp.f == pytest.approx(100.0) and disp.image.encoding == '32FC1'
