@@ -50,7 +50,8 @@ def read_checkpoint(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
         raise CheckpointError(f'corrupt or unreadable checkpoint {path}: {err}') from err
     if meta.get('format') != FORMAT_NAME:
-        raise CheckpointError(f'{path} is not an orstereo checkpoint (format={meta.get("format")!r})')
+        found = meta.get('format')
+        raise CheckpointError(f'{path} is not an orstereo checkpoint (format={found!r})')
     version = meta.get('format_version')
     if version != str(FORMAT_VERSION):
         raise CheckpointError(f'{path}: checkpoint format version {version}, this code reads '

@@ -44,11 +44,11 @@ class ModelConfig:
         if len(self.fe_channels) != 5 or min(self.fe_channels) < 1:
             raise ConfigError(f'fe_channels must be 5 positive ints, got {self.fe_channels}')
         if self.bde_max_disparity < 16 or self.bde_max_disparity % 16:
-            raise ConfigError(
-                f'bde_max_disparity must be a positive multiple of 16, got {self.bde_max_disparity}')
+            raise ConfigError(f'bde_max_disparity must be a positive multiple of 16, got '
+                              f'{self.bde_max_disparity}')
         if any(c % self.bde_groups for c in self.fe_channels[4:]):
-            raise ConfigError(
-                f'fe_channels[4]={self.fe_channels[4]} must divide into bde_groups={self.bde_groups}')
+            raise ConfigError(f'fe_channels[4]={self.fe_channels[4]} must divide into '
+                              f'bde_groups={self.bde_groups}')
         if not set(self.corr_levels) <= {1, 2, 3, 4} or not self.corr_levels:
             raise ConfigError(f'corr_levels must be a subset of 1..4, got {self.corr_levels}')
         if self.corr_radius < 1:

@@ -1,0 +1,49 @@
+"""Train ORStereo on rendered scenes: `python -m orstereo_ros.train --minutes 60`.
+
+Resumes from <run-dir>/last.safetensors when present. Never trains on ../shared/data.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from orstereo_ros.model.config import MODEL_PROFILES
+from orstereo_ros.training.data import SampleConfig
+from orstereo_ros.training.loop import TrainConfig, Trainer
+
+
+def main(argv: list[str] | None = None) -> None:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument('--run-dir', default=d.run_dir, help='checkpoints and log.csv go here')
+    p.add_argument('--profile', default=d.profile, choices=sorted(MODEL_PROFILES))
+    p.add_argument('--minutes', type=float, default=d.minutes, help='wall-time budget')
+    p.add_argument('--batch-size', type=int, default=d.batch_size)
+    p.add_argument('--height', type=int, default=SampleConfig.height, help='crop height')
+    p.add_argument('--width', type=int, default=SampleConfig.width, help='crop width')
+    p.add_argument('--max-disparity', type=float, default=SampleConfig.max_disparity)
+    p.add_argument('--iters', type=int, default=d.iters, help='RRU iterations (paper: 4)')
+    p.add_argument('--lr', type=float, default=d.lr)
+    p.add_argument('--max-steps', type=int, default=d.max_steps, help='length of the lr schedule')
+    p.add_argument('--refine-fraction', type=float, default=d.refine_fraction)
+    p.add_argument('--checkpoint-minutes', type=float, default=d.checkpoint_minutes)
+    p.add_argument('--validate-every', type=int, default=d.validate_every)
+    p.add_argument('--threads', type=int, default=d.threads)
+    p.add_argument('--workers', type=int, default=d.workers)
+    p.add_argument('--device', default=d.device)
+    p.add_argument('--no-amp', action='store_true', help='disable bf16 autocast on CUDA')
+    p.add_argument('--seed', type=int, default=d.seed)
+    a = p.parse_args(argv)
+    cfg = TrainConfig(run_dir=a.run_dir, profile=a.profile, minutes=a.minutes,
+                      batch_size=a.batch_size, iters=a.iters, lr=a.lr, max_steps=a.max_steps,
+                      sample=SampleConfig(height=a.height, width=a.width,
+                                          max_disparity=a.max_disparity),
+                      refine_fraction=a.refine_fraction,
+                      checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
+                      threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
+                      seed=a.seed)
+    Trainer(cfg).run()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,112 @@
+"""On-the-fly training samples from the synthetic renderer, for both training modes.
+
+Each sample carries what phase 1 needs (left, right, GT) and what the refine (phase-2-style)
+mode needs: an initial disparity D_init and occlusion probability O_init, with the right
+image pre-warped by D_init. D_init is either OpenCV SGBM on the pair (the pluggable
+initializer) or a degraded GT that imitates an upsampled low-resolution estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import IterableDataset, get_worker_info
+
+from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
+from orstereo_ros.synth.render import render_pair
+from orstereo_ros.synth.textures import value_noise
+
+VALIDATION_SEED = 900_000_000
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """Crop size, disparity range and the mix of initial estimates for the refine mode."""
+
+    height: int = 256
+    width: int = 320
+    max_disparity: float = 160.0
+    sgbm_init_fraction: float = 0.5
+
+
+def warp_image_np(right: np.ndarray, disp: np.ndarray) -> np.ndarray:
+    """Sample right at (x - d, y) with bilinear interpolation; outside -> 0. uint8 in/out."""
+    h, w = disp.shape
+    map_x = np.arange(w, dtype=np.float32)[None, :] - disp.astype(np.float32)
+    map_y = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, axis=1)
+    return cv2.remap(right, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=0)
+
+
+def degraded_disparity(gt: np.ndarray, occ: np.ndarray, rng: np.random.Generator
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Imitate an upsampled phase-1 estimate: blur by down/up-sampling, smooth error field,
+    a few wrong blobs. Returns (D_init, O_init probability)."""
+    h, w = gt.shape
+    f = int(rng.choice([2, 4, 8, 16]))
+    small = cv2.resize(gt, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_AREA)
+    d = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    amp = rng.uniform(0.0, 0.03) * max(float(gt.max()), 10.0)
+    d = d + amp * (value_noise(rng, h, w, scale=rng.uniform(16, 96)) * 2 - 1)
+    for _ in range(int(rng.integers(0, 4))):
+        cy, cx = rng.integers(0, h), rng.integers(0, w)
+        r = int(rng.integers(4, max(5, min(h, w) // 6)))
+        yy, xx = np.ogrid[:h, :w]
+        blob = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
+        d = np.where(blob, d + rng.uniform(-0.15, 0.15) * max(float(gt.max()), 10.0), d)
+    d = np.maximum(d, 0.0).astype(np.float32)
+    o_small = cv2.resize(occ.astype(np.float32), (max(1, w // f), max(1, h // f)),
+                         interpolation=cv2.INTER_AREA)
+    o = cv2.resize(o_small, (w, h), interpolation=cv2.INTER_LINEAR)
+    o = np.clip(o + rng.normal(0, 0.1, size=o.shape), 0, 1).astype(np.float32)
+    return d, o
+
+
+def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor]:
+    """Render one pair and its refine-mode inputs; tensors (C, H, W)."""
+    rng = np.random.default_rng(seed + 7)
+    pair = render_pair(seed, cfg.height, cfg.width, cfg.max_disparity)
+    if rng.random() < cfg.sgbm_init_fraction:
+        num = int(np.ceil(max(pair.max_disparity * 1.1, 16) / 16)) * 16
+        res = SgbmBackend(SgbmConfig(max_disparity=num)).infer(pair.left, pair.right)
+        d_init, o_init = res.disparity, res.occlusion
+    else:
+        d_init, o_init = degraded_disparity(pair.disp_left, pair.occlusion, rng)
+    warped = warp_image_np(pair.right, d_init)
+
+    def img(x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).float() / 255.0
+
+    def chan(x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x))[None]
+
+    return {'left': img(pair.left), 'right': img(pair.right), 'warped': img(warped),
+            'disp': chan(pair.disp_left.astype(np.float32)), 'valid': chan(pair.valid),
+            'occluded': chan(pair.occlusion), 'd_init': chan(d_init.astype(np.float32)),
+            'o_init': chan(o_init.astype(np.float32))}
+
+
+class SyntheticStream(IterableDataset):
+    """Endless stream of rendered samples; seeds never repeat across workers or resumes."""
+
+    def __init__(self, cfg: SampleConfig, start_index: int = 0, base_seed: int = 0) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.start_index = start_index
+        self.base_seed = base_seed
+
+    def __iter__(self):
+        info = get_worker_info()
+        wid, nw = (info.id, info.num_workers) if info else (0, 1)
+        i = self.start_index + wid
+        while True:
+            yield make_sample(self.base_seed + i, self.cfg)
+            i += nw
+
+
+def validation_set(cfg: SampleConfig, count: int = 8) -> list[dict[str, torch.Tensor]]:
+    """A fixed validation set rendered once by seed, so curves compare across runs."""
+    return [make_sample(VALIDATION_SEED + i, cfg) for i in range(count)]

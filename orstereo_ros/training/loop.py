@@ -1,0 +1,191 @@
+"""The training loop: resumable, time-boxed, checkpoints every few minutes, CSV log."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from orstereo_ros.errors import CheckpointError
+from orstereo_ros.model.checkpoint import load_checkpoint, save_checkpoint
+from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
+from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
+from orstereo_ros.training.losses import orstereo_loss
+
+LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'epe',
+              'grad_norm')
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run needs; saved beside the checkpoint."""
+
+    run_dir: str = 'runs/orstereo_small'
+    profile: str = 'small'
+    sample: SampleConfig = field(default_factory=SampleConfig)
+    batch_size: int = 2
+    iters: int = 4  # RRU iterations in training (paper: 4)
+    lr: float = 3e-4
+    weight_decay: float = 1e-5
+    warmup_steps: int = 300
+    max_steps: int = 200_000
+    refine_fraction: float = 0.5  # share of steps in refine (phase-2-style) mode
+    minutes: float = 60.0  # wall-time budget of this invocation
+    checkpoint_minutes: float = 5.0
+    validate_every: int = 500
+    threads: int = 2
+    workers: int = 1
+    device: str = 'auto'
+    amp: bool = True  # bf16 autocast on CUDA
+    seed: int = 0
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up, then cosine decay to 5 % over max_steps."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.max_steps - cfg.warmup_steps))
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def forward_mode(model: ORStereo, batch: dict[str, torch.Tensor], mode: str, iters: int):
+    """Run phase 1 ('full') or the refine mode on a batch."""
+    if mode == 'full':
+        return model(batch['left'], batch['right'], iters=iters)
+    return model.refine(batch['left'], batch['warped'], batch['d_init'], batch['o_init'],
+                        iters=iters)
+
+
+@torch.no_grad()
+def validate(model: ORStereo, samples: list[dict[str, torch.Tensor]], device: torch.device,
+             iters: int) -> dict[str, float]:
+    """Mean EPE of both modes on the fixed validation set (and of the initial estimates)."""
+    model.eval()
+    res: dict[str, list[float]] = {'val-full-epe': [], 'val-refine-epe': [], 'val-init-epe': []}
+    for s in samples:
+        b = {k: v[None].to(device) for k, v in s.items()}
+        m = b['valid'].float()
+        for mode in ('full', 'refine'):
+            out = forward_mode(model, b, mode, iters)
+            epe = ((out.disparity - b['disp']).abs() * m).sum() / m.sum()
+            res[f'val-{mode}-epe'].append(float(epe))
+        res['val-init-epe'].append(float(((b['d_init'] - b['disp']).abs() * m).sum() / m.sum()))
+    model.train()
+    return {k: float(np.mean(v)) for k, v in res.items()}
+
+
+class Trainer:
+    """Owns model, optimizer and run directory; `run()` trains for cfg.minutes."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        torch.set_num_threads(cfg.threads)
+        self.device = torch.device('cuda' if cfg.device == 'auto' and torch.cuda.is_available()
+                                   else ('cpu' if cfg.device == 'auto' else cfg.device))
+        self.run_dir = Path(cfg.run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.model_path = self.run_dir / 'last.safetensors'
+        self.state_path = self.run_dir / 'optimizer.pt'
+        self.step = 0
+        self.seconds = 0.0
+        if self.model_path.is_file():
+            self.model, info = load_checkpoint(self.model_path, self.device)
+            self.step = int(info.get('step', 0))
+            self.seconds = float(info.get('train_seconds', 0.0))
+        else:
+            torch.manual_seed(cfg.seed)
+            self.model = build_model(cfg.profile).to(self.device)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
+                                     weight_decay=cfg.weight_decay)
+        if self.state_path.is_file() and self.step:
+            try:
+                state = torch.load(self.state_path, map_location=self.device, weights_only=True)
+                self.opt.load_state_dict(state['optimizer'])
+            except (RuntimeError, KeyError, ValueError) as err:
+                raise CheckpointError(f'cannot resume optimizer from {self.state_path}: {err}'
+                                      ) from err
+        self.rng = np.random.default_rng(cfg.seed + self.step)
+        (self.run_dir / 'train_config.json').write_text(json.dumps(asdict(self.cfg), indent=2))
+
+    def save(self, extra: dict[str, Any] | None = None) -> None:
+        info = {'step': self.step, 'train_seconds': round(self.seconds, 1),
+                'profile': self.cfg.profile, 'device': str(self.device),
+                'crop': [self.cfg.sample.height, self.cfg.sample.width],
+                'max_disparity': self.cfg.sample.max_disparity, **(extra or {})}
+        save_checkpoint(self.model_path, self.model, info)
+        tmp = self.state_path.with_suffix('.tmp')
+        torch.save({'optimizer': self.opt.state_dict(), 'step': self.step}, tmp)
+        tmp.replace(self.state_path)
+
+    def run(self) -> None:
+        cfg = self.cfg
+        stream = SyntheticStream(cfg.sample, start_index=self.step * cfg.batch_size,
+                                 base_seed=cfg.seed * 1_000_003)
+        loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=cfg.workers,
+                            persistent_workers=cfg.workers > 0)
+        val = validation_set(cfg.sample)
+        log_path = self.run_dir / 'log.csv'
+        new_log = not log_path.is_file()
+        log_file = log_path.open('a', newline='')
+        writer = csv.DictWriter(log_file, fieldnames=LOG_FIELDS + ('val-full-epe',
+                                'val-refine-epe', 'val-init-epe'), extrasaction='ignore')
+        if new_log:
+            writer.writeheader()
+        print(f'model {cfg.profile}: {count_parameters(self.model)} parameters, device '
+              f'{self.device}, starting at step {self.step}', flush=True)
+        t_start = time.time()
+        last_ckpt = t_start
+        self.model.train()
+        bar = tqdm(total=int(cfg.minutes * 60), unit='s', desc='train', mininterval=10)
+        amp = self.device.type == 'cuda' and cfg.amp
+        try:
+            for batch in loader:
+                t0 = time.time()
+                if t0 - t_start > cfg.minutes * 60 or self.step >= cfg.max_steps:
+                    break
+                batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+                mode = 'refine' if self.rng.random() < cfg.refine_fraction else 'full'
+                lr = lr_at(self.step, cfg)
+                for g in self.opt.param_groups:
+                    g['lr'] = lr
+                with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=amp):
+                    out = forward_mode(self.model, batch, mode, cfg.iters)
+                loss, terms = orstereo_loss(out, batch['disp'], batch['valid'],
+                                            batch['occluded'])
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                gn = torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+                if torch.isfinite(gn):
+                    self.opt.step()
+                self.step += 1
+                dt = time.time() - t0
+                self.seconds += dt
+                row = {'step': self.step, 'time': round(self.seconds, 1), 'mode': mode,
+                       'lr': lr, 'grad_norm': float(gn), **terms}
+                if self.step % cfg.validate_every == 0:
+                    row.update(validate(self.model, val, self.device, cfg.iters))
+                    tqdm.write(f'step {self.step}: ' + ', '.join(
+                        f'{k}={row[k]:.3f}' for k in ('val-full-epe', 'val-refine-epe',
+                                                       'val-init-epe')))
+                writer.writerow(row)
+                bar.n = int(time.time() - t_start)
+                bar.set_postfix(step=self.step, epe=f'{terms["epe"]:.2f}', mode=mode[0])
+                bar.update(0)
+                if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
+                    log_file.flush()
+                    self.save()
+                    last_ckpt = time.time()
+        finally:
+            log_file.close()
+            bar.close()
+            self.save()
+            print(f'saved step {self.step} to {self.model_path}', flush=True)
