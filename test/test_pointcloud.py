@@ -46,8 +46,8 @@ def reference64(disp: np.ndarray, geometry: StereoGeometry) -> np.ndarray:
     h, w = disp.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     uvd1 = np.stack([u, v, disp.astype(np.float64), np.ones_like(u)], axis=-1)
-    xyzw = uvd1 @ geometry.Q.T
-    with np.errstate(invalid='ignore', divide='ignore'):
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+        xyzw = uvd1 @ geometry.Q.T
         return xyzw[..., :3] / xyzw[..., 3:]
 
 
