@@ -1,0 +1,178 @@
+"""StereoSynchronizer: exact and approximate matching, drops, ordering, latest-wins hand-off."""
+
+from __future__ import annotations
+
+import threading
+from types import SimpleNamespace
+
+import pytest
+
+from orstereo_ros.errors import ConfigError, InputError
+from orstereo_ros.ros.sync import STREAMS, StereoSet, StereoSynchronizer, stamp_ns
+
+MS = 1_000_000
+
+
+def feed(sync: StereoSynchronizer, offsets_ms: dict[str, list[float]]) -> list[StereoSet]:
+    """Add messages (named '<stream>@<ms>') in global stamp order; return every emitted set."""
+    events = sorted((t, STREAMS.index(s), s) for s, ts in offsets_ms.items() for t in ts)
+    out = []
+    for t, _, stream in events:
+        found = sync.add(stream, f'{stream}@{t:g}', int(round(t * MS)))
+        if found is not None:
+            out.append(found)
+    return out
+
+
+def all_streams(ms: list[float]) -> dict[str, list[float]]:
+    return {s: list(ms) for s in STREAMS}
+
+
+def test_exact_sets_are_matched_in_order():
+    sync = StereoSynchronizer(queue_size=5)
+    sets = feed(sync, all_streams([0, 33, 66, 100]))
+    assert [s.stamp_ns for s in sets] == [0, 33 * MS, 66 * MS, 100 * MS]
+    assert sets[1] == StereoSet('left_image@33', 'left_info@33', 'right_image@33',
+                                'right_info@33', 33 * MS)
+    stats = sync.stats
+    assert (stats['matched'], stats['unmatched'], stats['dropped'], stats['queued']) == (4, 0, 0, 0)
+
+
+def test_exact_mode_drops_a_message_without_partner_and_counts_it():
+    sync = StereoSynchronizer()
+    streams = all_streams([0, 33, 66])
+    streams['right_image'] = [0, 34, 66]   # 33 != 34: no exact partner
+    sets = feed(sync, streams)
+    assert [s.stamp_ns // MS for s in sets] == [0, 66]
+    # left_image, left_info, right_info @33 and right_image @34 are unmatched
+    assert sync.stats['unmatched'] == 4
+    assert sync.stats['queued'] == 0
+
+
+def test_approximate_pairs_within_slop_are_matched():
+    sync = StereoSynchronizer(approximate=True, slop=0.005)
+    streams = {'left_image': [0, 33, 66], 'left_info': [0, 33, 66],
+               'right_image': [2, 35.5, 64], 'right_info': [2, 35.5, 64]}
+    sets = feed(sync, streams)
+    assert len(sets) == 3
+    assert [s.right_image for s in sets] == ['right_image@2', 'right_image@35.5',
+                                              'right_image@64']
+    assert [s.stamp_ns for s in sets] == [0, 33 * MS, 66 * MS]
+    assert sync.stats['unmatched'] == 0
+
+
+def test_approximate_out_of_slop_messages_are_dropped_and_counted():
+    sync = StereoSynchronizer(approximate=True, slop=0.005)
+    streams = {'left_image': [0, 33, 66], 'left_info': [0, 33, 66],
+               'right_image': [2, 45, 64], 'right_info': [2, 45, 64]}
+    sets = feed(sync, streams)
+    assert [(s.left_image, s.right_image) for s in sets] == [
+        ('left_image@0', 'right_image@2'), ('left_image@66', 'right_image@64')]
+    # left @33 (image + info) and right @45 (image + info): 12 ms apart > 5 ms
+    assert sync.stats['unmatched'] == 4
+    assert sync.stats['matched'] == 2
+
+
+def test_approximate_prefers_the_closest_message():
+    sync = StereoSynchronizer(approximate=True, slop=0.010)
+    streams = {'left_image': [0, 6], 'left_info': [0, 6], 'right_image': [7], 'right_info': [7]}
+    sets = feed(sync, streams)
+    assert [s.left_image for s in sets] == ['left_image@6']
+    assert sync.stats['unmatched'] == 2  # left @0 (image + info)
+
+
+def test_sets_never_go_back_in_time():
+    sync = StereoSynchronizer(approximate=True, slop=0.004)
+    streams = {'left_image': [0, 10, 20, 30, 40], 'left_info': [0, 10, 20, 30, 40],
+               'right_image': [1, 12, 19, 33, 41], 'right_info': [1, 12, 19, 33, 41]}
+    sets = feed(sync, streams)
+    stamps = [s.stamp_ns for s in sets]
+    assert stamps == sorted(stamps) and len(stamps) == len(set(stamps)) == 5
+    late = sync.add('left_image', 'late', 15 * MS)
+    assert late is None and sync.stats['unmatched'] == 1
+
+
+def test_queue_overflow_drops_the_oldest_and_counts_it():
+    sync = StereoSynchronizer(queue_size=2)
+    for t in (0, 1, 2, 3):
+        sync.add('left_image', t, t * MS)
+    assert sync.stats['dropped'] == 2 and sync.stats['queued'] == 2
+    for stream in STREAMS[1:]:
+        sync.add(stream, 'x', 0)  # the left image @0 was dropped: no set
+    assert sync.stats['matched'] == 0
+    for stream in STREAMS[1:]:
+        sync.add(stream, 'y', 3 * MS)
+    assert sync.take(timeout=0).left_image == 3
+
+
+def test_latest_set_wins_and_replaced_sets_are_counted():
+    sync = StereoSynchronizer()
+    feed(sync, all_streams([0, 10, 20]))
+    found = sync.take(timeout=0)
+    assert found.stamp_ns == 20 * MS
+    assert sync.take(timeout=0) is None
+    stats = sync.stats
+    assert (stats['matched'], stats['replaced'], stats['taken']) == (3, 2, 1)
+
+
+def test_take_blocks_until_a_set_arrives_from_another_thread():
+    sync = StereoSynchronizer()
+    got = []
+    worker = threading.Thread(target=lambda: got.append(sync.take(timeout=5.0)))
+    worker.start()
+    feed(sync, all_streams([7]))
+    worker.join(timeout=5.0)
+    assert not worker.is_alive() and got[0].stamp_ns == 7 * MS
+
+
+def test_take_times_out_and_close_wakes_waiters():
+    sync = StereoSynchronizer()
+    assert sync.take(timeout=0.01) is None
+    got = []
+    worker = threading.Thread(target=lambda: got.append(sync.take()))
+    worker.start()
+    sync.close()
+    worker.join(timeout=5.0)
+    assert not worker.is_alive() and got == [None]
+
+
+def test_concurrent_producers_lose_no_set():
+    sync = StereoSynchronizer(queue_size=200)
+    stamps = list(range(0, 100))
+
+    def produce(stream):
+        for t in stamps:
+            sync.add(stream, t, t * MS)
+
+    threads = [threading.Thread(target=produce, args=(s,)) for s in STREAMS]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    stats = sync.stats
+    assert stats['matched'] == 100 and stats['unmatched'] == 0 and stats['queued'] == 0
+
+
+def test_stamp_ns_reads_headers_messages_and_times():
+    time = SimpleNamespace(sec=12, nanosec=345)
+    header = SimpleNamespace(stamp=time)
+    assert stamp_ns(time) == stamp_ns(header) == stamp_ns(SimpleNamespace(header=header)) \
+        == 12_000_000_345
+    with pytest.raises(InputError, match=r'stamp: expected a Header or Time .* got int'):
+        stamp_ns(5)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ConfigError, match=r'queue_size: expected an integer >= 1, got 0'):
+        StereoSynchronizer(queue_size=0)
+    with pytest.raises(ConfigError, match=r'slop: expected seconds >= 0, got -1'):
+        StereoSynchronizer(approximate=True, slop=-1)
+    with pytest.raises(InputError, match=r"stream: expected one of .* got 'left'"):
+        StereoSynchronizer().add('left', None, 0)
+
+
+def test_approximate_with_zero_slop_is_unbounded_like_approximate_time():
+    sync = StereoSynchronizer(approximate=True, slop=0.0)
+    streams = {'left_image': [0], 'left_info': [0], 'right_image': [500], 'right_info': [900]}
+    sets = feed(sync, streams)
+    assert [(s.left_image, s.right_info) for s in sets] == [('left_image@0', 'right_info@900')]
