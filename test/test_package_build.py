@@ -1,0 +1,123 @@
+"""The ament_python package: colcon builds it into a temporary install tree where the
+ament index finds the executable and the share files, as `ros2 run` / `ros2 launch` do."""
+
+from __future__ import annotations
+
+import ast
+import configparser
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+EXECUTABLES = ['stereo_node', 'replay', 'process_bag', 'make_sample_bag', 'evaluate', 'train',
+               'benchmark']
+
+
+def _colcon() -> list[str]:
+    """The venv's colcon, run with the interpreter running the tests."""
+    exe = Path(sys.executable).with_name('colcon')
+    if exe.is_file():
+        return [sys.executable, str(exe)]
+    found = shutil.which('colcon')
+    if found is None:
+        pytest.skip('colcon is not installed (scripts/setup_env.sh installs it)')
+    return [found]
+
+
+@pytest.fixture(scope='module')
+def install_prefix(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp('colcon')
+    env = dict(os.environ)
+    env['PATH'] = f'{Path(sys.executable).parent}{os.pathsep}{env.get("PATH", "")}'
+    env.pop('AMENT_PREFIX_PATH', None)
+    env.pop('COLCON_PREFIX_PATH', None)
+    cmd = [*_colcon(), '--log-base', str(tmp / 'log'), 'build', '--base-paths', str(REPO),
+           '--build-base', str(tmp / 'build'), '--install-base', str(tmp / 'install'),
+           '--event-handlers', 'console_direct-']
+    before = set(os.listdir(REPO))
+    result = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True,
+                            timeout=300, check=False)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    created = set(os.listdir(REPO)) - before
+    assert not {p for p in created if p in ('build', 'install', 'log')
+                or p.endswith('.egg-info')}, f'colcon build wrote into the repo: {created}'
+    return tmp / 'install' / 'orstereo_ros'
+
+
+def test_ament_index_finds_the_executable_like_ros2_run(install_prefix, monkeypatch):
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(install_prefix))
+    prefix = Path(get_package_prefix('orstereo_ros'))
+    assert prefix == install_prefix
+    node = prefix / 'lib' / 'orstereo_ros' / 'stereo_node'
+    assert node.is_file() and os.access(node, os.X_OK)
+    for name in EXECUTABLES:
+        assert os.access(prefix / 'lib' / 'orstereo_ros' / name, os.X_OK), name
+    assert not (prefix / 'bin' / 'stereo_node').exists()  # setup.cfg moves scripts to lib/
+    share = Path(get_package_share_directory('orstereo_ros'))
+    assert (share / 'package.xml').is_file()
+    assert (share / 'config' / 'orstereo.yaml').is_file()
+    assert (share / 'launch' / 'orstereo.launch.py').is_file()
+    marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'orstereo_ros'
+    assert marker.is_file()
+
+
+def test_installed_package_contains_the_python_modules(install_prefix):
+    site = next((install_prefix / 'lib').glob('python3*/site-packages'))
+    for module in ('geometry.py', 'pointcloud.py', 'ros/image_codec.py', 'ros/messages.py',
+                   'ros/sync.py', 'errors.py'):
+        assert (site / 'orstereo_ros' / module).is_file(), module
+    assert not (site / 'test').exists()
+
+
+def test_package_xml_is_format_3_with_the_runtime_dependencies():
+    root = ET.parse(REPO / 'package.xml').getroot()
+    assert root.tag == 'package' and root.get('format') == '3'
+    assert root.findtext('name') == 'orstereo_ros'
+    exec_deps = {e.text for e in root.findall('exec_depend')}
+    assert {'rclpy', 'sensor_msgs', 'stereo_msgs', 'std_msgs', 'diagnostic_msgs',
+            'python3-numpy', 'python3-opencv'} <= exec_deps
+    assert 'python3-pytest' in {e.text for e in root.findall('test_depend')}
+    assert root.find('export').findtext('build_type') == 'ament_python'
+
+
+def test_setup_cfg_installs_scripts_where_ros2_run_looks():
+    cfg = configparser.ConfigParser(interpolation=None)
+    cfg.read(REPO / 'setup.cfg')
+    assert cfg['develop']['script_dir'] == '$base/lib/orstereo_ros'
+    assert cfg['install']['install_scripts'] == '$base/lib/orstereo_ros'
+
+
+def test_launch_file_declares_namespace_and_remapping_arguments():
+    source = (REPO / 'launch' / 'orstereo.launch.py').read_text()
+    tree = ast.parse(source)
+    names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert 'generate_launch_description' in names
+    for arg in ('namespace', 'left_namespace', 'right_namespace', 'params_file'):
+        assert f"'{arg}'" in source
+    assert "executable='stereo_node'" in source
+    if importlib.util.find_spec('launch_ros') is None:
+        return  # launch / launch_ros are not on PyPI; a ROS install checks the rest
+    spec = importlib.util.spec_from_file_location('orstereo_launch',
+                                                  REPO / 'launch' / 'orstereo.launch.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.generate_launch_description().entities
+
+
+@pytest.mark.parametrize('name', EXECUTABLES)
+def test_each_executable_also_runs_as_python_m(name):
+    path = REPO / 'orstereo_ros' / f'{name}.py'
+    if not path.is_file():
+        pytest.skip(f'orstereo_ros/{name}.py is not written yet')
+    tree = ast.parse(path.read_text())
+    assert any(isinstance(n, ast.FunctionDef) and n.name == 'main' for n in tree.body)
+    assert "if __name__ == '__main__':" in path.read_text()
