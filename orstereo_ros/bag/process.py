@@ -1,0 +1,424 @@
+"""Offline processing of recorded stereo bags: pair frames, run a backend, write outputs."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from orstereo_ros.bag.qos import RELIABLE
+from orstereo_ros.bag.reader import BagMessage, BagReader, TopicInfo
+from orstereo_ros.bag.writer import BagWriter, Compression
+from orstereo_ros.errors import BagError, OrstereoError
+
+__all__ = [
+    'Frame', 'FramePairer', 'OUTPUT_TOPICS', 'ProcessOptions', 'ProcessSummary', 'StereoTopics',
+    'find_stereo_topics', 'process_bag',
+]
+
+IMAGE = 'sensor_msgs/msg/Image'
+CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
+# Preferred left image names, best first (stereo_image_proc subscribes to image_rect).
+_IMAGE_NAMES = ('image_rect', 'image_rect_color', 'image_rect_mono', 'image_raw', 'image')
+OUTPUT_TOPICS = ('disparity', 'occlusion', 'points2')
+
+
+class StereoTopics(NamedTuple):
+    """The four input topics of a stereo pair, and the namespace outputs go in."""
+
+    left_image: str
+    right_image: str
+    left_info: str
+    right_info: str
+    namespace: str
+
+    def output(self, name: str) -> str:
+        """'/ns' + '/' + name, e.g. '/stereo/disparity'."""
+        return f'{self.namespace.rstrip("/")}/{name}' if self.namespace.strip('/') else f'/{name}'
+
+
+def _info_topic(image_topic: str) -> str:
+    """Sibling camera_info of an image topic (image_transport's getCameraInfoTopic)."""
+    return image_topic.rsplit('/', 1)[0] + '/camera_info'
+
+
+def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None = None,
+                       right_image: str | None = None, left_info: str | None = None,
+                       right_info: str | None = None, source: str = 'bag') -> StereoTopics:
+    """Find '<ns>/left/<image>' + '<ns>/right/<image>' Image topics and their camera_info.
+
+    Names given explicitly win; the rest are derived (camera_info as a sibling of the image,
+    the right image by replacing 'left' with 'right').
+
+    Raises:
+        BagError: nothing found, several candidate pairs, missing or mistyped topics.
+    """
+    def norm(name: str | None) -> str | None:
+        if name is None:
+            return None
+        for cand in (name, '/' + name.lstrip('/'), name.lstrip('/')):
+            if cand in topics:
+                return cand
+        raise BagError(f'topic {name!r} is not in {source}; it has {sorted(topics)}')
+
+    left_image, right_image = norm(left_image), norm(right_image)
+    left_info, right_info = norm(left_info), norm(right_info)
+    if left_image is None:
+        images = [t for t, info in topics.items() if info.type == IMAGE]
+        pairs = []
+        for name in _IMAGE_NAMES:
+            for topic in images:
+                head, _, leaf = topic.rpartition('/')
+                if leaf == name and head.endswith('left'):
+                    right = head[:-len('left')] + 'right/' + leaf
+                    if right in topics:
+                        pairs.append((topic, right))
+            if pairs:
+                break
+        if not pairs:
+            msg = (f'no stereo pair found in {source}: expected Image topics <ns>/left/image_rect '
+                   f'and <ns>/right/image_rect (or image_rect_color, image_raw); Image topics '
+                   f'are {sorted(images)}. Name them with --left-image/--right-image')
+            raise BagError(msg)
+        if len(pairs) > 1 and right_image is None:
+            msg = (f'several stereo pairs in {source}: {pairs}; choose one with --left-image '
+                   f'(and --right-image)')
+            raise BagError(msg)
+        left_image = pairs[0][0]
+        right_image = right_image or pairs[0][1]
+    if right_image is None:
+        head, _, leaf = left_image.rpartition('/')
+        guess = head.replace('left', 'right') + '/' + leaf
+        if guess not in topics:
+            raise BagError(f'no right image topic {guess!r} in {source}; name it --right-image')
+        right_image = guess
+    if left_info is None and _info_topic(left_image) in topics:
+        left_info = _info_topic(left_image)
+    if right_info is None and _info_topic(right_image) in topics:
+        right_info = _info_topic(right_image)
+    for what, name in (('left camera_info', left_info), ('right camera_info', right_info)):
+        if name is None:
+            msg = (f'no {what} topic in {source} (looked for a camera_info sibling of the '
+                   f'images); name it with --left-info/--right-info')
+            raise BagError(msg)
+    for name, expected in ((left_image, IMAGE), (right_image, IMAGE), (left_info, CAMERA_INFO),
+                           (right_info, CAMERA_INFO)):
+        if topics[name].type != expected:
+            raise BagError(f'topic {name} in {source} has type {topics[name].type}, '
+                           f'expected {expected}')
+    head = left_image.rpartition('/')[0]
+    namespace = head[:-len('left')].rstrip('/') if head.endswith('left') else head
+    return StereoTopics(left_image, right_image, left_info, right_info, namespace)
+
+
+class Frame(NamedTuple):
+    """A synchronised stereo frame (header stamp of the images, integer ns)."""
+
+    stamp_ns: int
+    left: Any
+    right: Any
+    left_info: Any
+    right_info: Any
+
+
+def _stamp(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+@dataclass
+class FramePairer:
+    """Pairs left/right images by header stamp (exact, or nearest within slop_ns) and attaches
+    the camera_info with the same stamp (or the latest one before it).
+
+    Unpaired images are counted, never dropped silently: see `unmatched()`.
+    """
+
+    topics: StereoTopics
+    slop_ns: int = 0
+    queue_size: int = 100
+    _pending: dict[str, dict[int, Any]] = field(default_factory=lambda: {'l': {}, 'r': {}})
+    _infos: dict[str, dict[int, Any]] = field(default_factory=lambda: {'l': {}, 'r': {}})
+    _ready: list[tuple[int, Any, Any]] = field(default_factory=list)
+    unmatched_stamps: dict[str, list[int]] = field(default_factory=lambda: {'l': [], 'r': []})
+    errors: list[str] = field(default_factory=list)
+    frames: int = 0
+
+    def feed(self, item: BagMessage) -> list[Frame]:
+        """Take one bag message; return the frames it completes."""
+        t = self.topics
+        side = {t.left_image: 'l', t.right_image: 'r'}.get(item.topic)
+        if side is not None:
+            self._add_image(side, item.msg)
+        else:
+            info_side = {t.left_info: 'l', t.right_info: 'r'}.get(item.topic)
+            if info_side is None:
+                return []
+            infos = self._infos[info_side]
+            infos[_stamp(item.msg)] = item.msg
+            if len(infos) > self.queue_size:
+                del infos[min(infos)]
+        return self._resolve(final=False)
+
+    def finish(self) -> list[Frame]:
+        """End of input: resolve what is left; unpaired images become unmatched."""
+        frames = self._resolve(final=True)
+        for side in ('l', 'r'):
+            self.unmatched_stamps[side].extend(sorted(self._pending[side]))
+            self._pending[side].clear()
+        return frames
+
+    def unmatched(self) -> dict[str, list[int]]:
+        """Stamps (ns) of left ('l') and right ('r') images that never found a partner."""
+        return self.unmatched_stamps
+
+    def _add_image(self, side: str, msg: Any) -> None:
+        other = 'r' if side == 'l' else 'l'
+        stamp = _stamp(msg)
+        candidates = self._pending[other]
+        match = stamp if stamp in candidates else None
+        if match is None and self.slop_ns > 0 and candidates:
+            nearest = min(candidates, key=lambda s: abs(s - stamp))
+            if abs(nearest - stamp) <= self.slop_ns:
+                match = nearest
+        if match is None:
+            self._pending[side][stamp] = msg
+            if len(self._pending[side]) > self.queue_size:
+                oldest = min(self._pending[side])
+                del self._pending[side][oldest]
+                self.unmatched_stamps[side].append(oldest)
+            return
+        partner = candidates.pop(match)
+        left, right = (msg, partner) if side == 'l' else (partner, msg)
+        # Older unpaired images on either side can no longer pair (stamps arrive in order).
+        for s in ('l', 'r'):
+            stale = [k for k in self._pending[s] if k < min(stamp, match) - self.slop_ns]
+            for k in stale:
+                del self._pending[s][k]
+                self.unmatched_stamps[s].append(k)
+        self._ready.append((_stamp(left), left, right))
+
+    def _info_for(self, side: str, stamp: int, final: bool) -> Any | None:
+        infos = self._infos[side]
+        if stamp in infos:
+            return infos[stamp]
+        later = any(s > stamp for s in infos)
+        if not (later or final):
+            return None  # the info of this stamp may still come
+        before = [s for s in infos if s <= stamp]
+        if before:
+            return infos[max(before)]
+        return infos[min(infos)] if infos else None
+
+    def _resolve(self, final: bool) -> list[Frame]:
+        out = []
+        while self._ready:
+            stamp, left, right = self._ready[0]
+            li, ri = self._info_for('l', stamp, final), self._info_for('r', stamp, final)
+            if li is None or ri is None:
+                if not final:
+                    break
+                self._ready.pop(0)
+                missing = 'left' if li is None else 'right'
+                self.errors.append(f'no {missing} camera_info for the frame at stamp {stamp} ns')
+                continue
+            self._ready.pop(0)
+            out.append(Frame(stamp, left, right, li, ri))
+        self.frames += len(out)
+        return out
+
+
+@dataclass
+class ProcessOptions:
+    """What process_bag computes and writes."""
+
+    backend: str = 'sgbm'
+    backend_options: dict[str, Any] = field(default_factory=dict)
+    max_disparity: float | None = None
+    inputs: str = 'stereo'  # 'none' | 'stereo' | 'all': input topics copied to the output
+    point_cloud: bool = True
+    padded: bool = True
+    use_color: bool = True
+    stride: int = 1
+    organized: bool = True
+    occlusion_threshold: float = 0.5  # cloud keeps points with occlusion <= threshold
+    slop_ns: int = 0
+    compression: Compression | str = Compression.ZSTD
+    metadata_yaml: bool = True
+    progress: bool = True
+
+
+@dataclass
+class ProcessSummary:
+    """What happened to one bag."""
+
+    input: Path
+    output: Path
+    frames: int = 0
+    failures: int = 0
+    seconds: list[float] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def mean_seconds(self) -> float:
+        """Mean wall time per processed frame (backend + message building)."""
+        return float(np.mean(self.seconds)) if self.seconds else 0.0
+
+    @property
+    def ok(self) -> bool:
+        """True when every frame was processed and no damage or mismatch was found."""
+        return self.failures == 0 and not self.errors
+
+    def line(self) -> str:
+        """The one-line summary printed at the end."""
+        return (f'{self.input}: {self.frames} frames, {self.failures} failures, '
+                f'{self.mean_seconds:.3f} s/frame -> {self.output}')
+
+
+def _occlusion_image(occlusion: np.ndarray, header: Any) -> Any:
+    """mono8 Image: occlusion probability x 255 (255 = occluded in the right view)."""
+    from orstereo_ros.ros.image_codec import numpy_to_image
+
+    mono = np.clip(np.nan_to_num(occlusion) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return numpy_to_image(mono, 'mono8', header=header)
+
+
+def process_frame(backend: Any, frame: Frame, options: ProcessOptions
+                  ) -> tuple[dict[str, Any], dict[str, float]]:
+    """Run the backend on one frame; return {output name: message} and the timings.
+
+    Raises:
+        OrstereoError: bad input (calibration, encoding, sizes) or a backend failure.
+    """
+    from orstereo_ros.geometry import StereoGeometry
+    from orstereo_ros.ros.image_codec import image_to_rgb
+    from orstereo_ros.ros.messages import make_disparity_image, make_point_cloud
+
+    geometry = StereoGeometry.from_camera_info(frame.left_info, frame.right_info)
+    left, right = image_to_rgb(frame.left), image_to_rgb(frame.right)
+    result = backend.infer(left, right)
+    header = frame.left_info.header
+    out = {'disparity': make_disparity_image(result.disparity, geometry, header,
+                                             max_disparity=options.max_disparity),
+           'occlusion': _occlusion_image(result.occlusion, header)}
+    if options.point_cloud:
+        mask = result.occlusion <= options.occlusion_threshold
+        out['points2'] = make_point_cloud(
+            result.disparity, geometry, header, colour=left if options.use_color else None,
+            organized=options.organized, padded=options.padded, stride=options.stride,
+            mask=mask)
+    return out, dict(result.timings)
+
+
+def _copy_topic(writer: BagWriter, info: TopicInfo) -> None:
+    writer.add_topic(info.name, info.type, info.qos_profiles or [RELIABLE],
+                     definition=info.schema_text or None,
+                     encoding=info.schema_encoding or 'ros2msg',
+                     topic_type_hash=info.type_hash or None)
+
+
+def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLike[str],
+                options: ProcessOptions | None = None, *, backend: Any = None,
+                topics: dict[str, str | None] | None = None,
+                log: Callable[[str], None] = print) -> ProcessSummary:
+    """Process every stereo frame of a bag into a new bag.
+
+    The output holds the copied inputs (options.inputs) plus `<ns>/disparity`
+    (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8 Image) and `<ns>/points2`
+    (PointCloud2), stamped like the left camera_info. It is finished and valid also when
+    the input is damaged part way (everything readable before the damage is processed;
+    the damage is in summary.errors) or when processing raises.
+
+    Args:
+        topics: optional explicit names: left_image, right_image, left_info, right_info.
+        backend: a ready backend (else built from options.backend / backend_options).
+        log: where per-frame failures are reported.
+    """
+    options = options or ProcessOptions()
+    summary = ProcessSummary(Path(input_path), Path(output_path))
+    with BagReader(input_path, on_error='stop') as reader:
+        stereo = find_stereo_topics(reader.topics, source=str(input_path), **(topics or {}))
+        if backend is None:
+            from orstereo_ros.engine import create_backend
+
+            backend_options = dict(options.backend_options)
+            if options.max_disparity is not None:
+                backend_options.setdefault('max_disparity', int(np.ceil(options.max_disparity)))
+            backend = create_backend(options.backend, **backend_options)
+        all_topics = reader.topics
+        copied = {'none': [], 'stereo': list(stereo[:4]), 'all': list(all_topics)}.get(
+            options.inputs)
+        if copied is None:
+            raise BagError(f"inputs must be 'none', 'stereo' or 'all', got {options.inputs!r}")
+        counts = (all_topics[stereo.left_image].message_count,
+                  all_topics[stereo.right_image].message_count)
+        if counts[0] != counts[1]:
+            log(f'warning: {input_path}: {counts[0]} left images but {counts[1]} right images; '
+                f'unpaired images will be reported')
+        pairer = FramePairer(stereo, slop_ns=options.slop_ns)
+        read_topics = set(copied) | set(stereo[:4])
+        with BagWriter(output_path, compression=options.compression,
+                       metadata_yaml=options.metadata_yaml) as writer:
+            for name in copied:
+                _copy_topic(writer, all_topics[name])
+            bar = _progress(min(counts), str(summary.input.name), options.progress)
+            try:
+                for item in reader.messages(read_topics):
+                    if item.topic in copied:
+                        writer.write_serialized(item.topic, item.data, item.log_time_ns,
+                                                item.publish_time_ns)
+                    if item.topic in stereo[:4]:
+                        for frame in pairer.feed(item):
+                            _process(backend, frame, options, stereo, writer, summary, log)
+                            bar.update(1)
+                for frame in pairer.finish():
+                    _process(backend, frame, options, stereo, writer, summary, log)
+                    bar.update(1)
+            finally:
+                bar.close()
+        for side, name in (('l', 'left'), ('r', 'right')):
+            stamps = pairer.unmatched()[side]
+            if stamps:
+                summary.failures += len(stamps)
+                summary.errors.append(
+                    f'{len(stamps)} {name} images had no partner with a matching stamp '
+                    f'(first at {stamps[0]} ns); use --slop to pair approximately')
+        summary.failures += len(pairer.errors)
+        summary.errors.extend(pairer.errors)
+        summary.errors.extend(str(err) for err in reader.errors)
+    return summary
+
+
+def _process(backend: Any, frame: Frame, options: ProcessOptions, stereo: StereoTopics,
+             writer: BagWriter, summary: ProcessSummary, log: Callable[[str], None]) -> None:
+    start = time.perf_counter()
+    try:
+        outputs, _ = process_frame(backend, frame, options)
+    except (OrstereoError, ValueError) as err:
+        summary.failures += 1
+        log(f'frame at stamp {frame.stamp_ns} ns failed: {err}')
+        return
+    for name, msg in outputs.items():
+        writer.write(stereo.output(name), msg, frame.stamp_ns)
+    summary.seconds.append(time.perf_counter() - start)
+    summary.frames += 1
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, name: str, enabled: bool) -> Any:
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=name, unit='frame', dynamic_ncols=True)
