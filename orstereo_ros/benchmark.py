@@ -1,0 +1,157 @@
+"""Speed and memory of the stereo backends: `python -m orstereo_ros.benchmark`.
+
+Prints a Markdown table of per-stage seconds and peak memory for the ORStereo engine (each
+profile; timing does not depend on the weights, so untrained profiles are timed with random
+weights) and the SGBM backend, at several sizes, on CPU and on CUDA (fp32 / fp16) when
+present. Ratios are against SGBM at the same size and disparity range, run in the same
+process. CPU peak memory is the RSS high-water mark above the pre-run level, sampled every
+5 ms; CUDA peak memory is torch.cuda.max_memory_allocated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from orstereo_ros.engine.engine import EngineConfig, StereoEngine, default_weights_path
+from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
+from orstereo_ros.model.checkpoint import load_checkpoint
+from orstereo_ros.model.config import MODEL_PROFILES
+from orstereo_ros.model.orstereo import build_model, count_parameters
+from orstereo_ros.synth.render import render_pair
+
+SIZES = {'540p': (540, 960), '1080p': (1080, 1920), '4k': (2160, 3840)}
+
+
+def _rss_bytes() -> int:
+    with open('/proc/self/statm') as f:
+        return int(f.read().split()[1]) * 4096
+
+
+class PeakRss:
+    """Context manager sampling RSS in a thread; `.peak` is the rise above the start level."""
+
+    def __enter__(self) -> PeakRss:
+        self.start = _rss_bytes()
+        self.max = self.start
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.005):
+            self.max = max(self.max, _rss_bytes())
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.max = max(self.max, _rss_bytes())
+
+    @property
+    def peak(self) -> int:
+        return self.max - self.start
+
+
+def measure(fn: Callable[[], Any], device: str, repeats: int) -> tuple[dict[str, float], int]:
+    """Best-of-`repeats` timings (after one warm-up) and peak memory in bytes (over all
+    runs, warm-up included, so first-call allocations count)."""
+    if device == 'cuda':
+        torch.cuda.reset_peak_memory_stats()
+        fn()
+        peak = torch.cuda.max_memory_allocated()
+    else:
+        with PeakRss() as mem:
+            fn()
+        peak = mem.peak
+    best: dict[str, float] | None = None
+    for _ in range(repeats):
+        if device == 'cuda':
+            torch.cuda.reset_peak_memory_stats()
+            res = fn()
+            peak = max(peak, torch.cuda.max_memory_allocated())
+        else:
+            with PeakRss() as mem:
+                res = fn()
+            peak = max(peak, mem.peak)
+        if best is None or res.timings['total'] < best['total']:
+            best = dict(res.timings)
+    assert best is not None
+    return best, peak
+
+
+def load_engine(profile: str, device: str, precision: str, cfg: EngineConfig) -> StereoEngine:
+    """The shipped weights for the profile they were trained as, else random weights."""
+    path = default_weights_path()
+    if path.is_file():
+        model, _ = load_checkpoint(path)
+        if model.config == MODEL_PROFILES[profile]:
+            return StereoEngine(model, cfg, device=device, precision=precision)
+    torch.manual_seed(0)
+    return StereoEngine(build_model(profile), cfg, device=device, precision=precision)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument('--sizes', nargs='+', default=list(SIZES), choices=list(SIZES))
+    p.add_argument('--profiles', nargs='+', default=list(MODEL_PROFILES),
+                   choices=list(MODEL_PROFILES))
+    p.add_argument('--devices', nargs='+', default=None, help='default: cpu, and cuda if present')
+    p.add_argument('--max-disparity', type=int, default=256,
+                   help='SGBM range at 4K; scaled with the width for smaller sizes')
+    p.add_argument('--repeats', type=int, default=1)
+    p.add_argument('--patch-batch', type=int, default=4)
+    p.add_argument('--threads', type=int, default=None)
+    p.add_argument('--skip-cpu-orstereo', nargs='*', default=[],
+                   help='sizes at which to skip ORStereo on CPU (slow)')
+    a = p.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    devices = a.devices or (['cpu', 'cuda'] if torch.cuda.is_available() else ['cpu'])
+    cpu = platform.processor() or platform.machine()
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'none'
+    print(f'machine: {cpu}, {torch.get_num_threads()} torch threads; GPU: {gpu}; '
+          f'torch {torch.__version__}')
+    for prof in a.profiles:
+        print(f'profile {prof}: {count_parameters(build_model(prof))} parameters')
+    print()
+    print('| size | backend | device | precision | phase 1 s | phase 2 s | total s | '
+          'x SGBM time | peak memory MB |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    cfg = EngineConfig(patch_batch=a.patch_batch)
+    for size in a.sizes:
+        h, w = SIZES[size]
+        pair = render_pair(1, h, w, 1000.0 * w / 3840)
+        ndisp = int(np.ceil(a.max_disparity * w / 3840 / 16)) * 16
+        sgbm = SgbmBackend(SgbmConfig(max_disparity=max(16, ndisp)))
+        t_sgbm, m_sgbm = measure(lambda s=sgbm, q=pair: s.infer(q.left, q.right), 'cpu',
+                                 a.repeats)
+        print(f'| {w}x{h} | sgbm ({ndisp} disp) | cpu | - | - | - | {t_sgbm["total"]:.3f} | '
+              f'1.00 | {m_sgbm / 2**20:.0f} |', flush=True)
+        for device in devices:
+            if device == 'cpu' and size in a.skip_cpu_orstereo:
+                continue
+            precisions = ['fp32'] if device == 'cpu' else ['fp32', 'fp16']
+            for prof in a.profiles:
+                for prec in precisions:
+                    eng = load_engine(prof, device, prec, cfg)
+                    t, m = measure(lambda e=eng, q=pair: e.infer(q.left, q.right), device,
+                                   a.repeats)
+                    print(f'| {w}x{h} | orstereo-{prof} | {device} | {prec} | '
+                          f'{t.get("phase1", 0):.3f} | {t.get("phase2", 0):.3f} | '
+                          f'{t["total"]:.3f} | {t["total"] / t_sgbm["total"]:.2f} | '
+                          f'{m / 2**20:.0f} |', flush=True)
+                    del eng
+                    if device == 'cuda':
+                        torch.cuda.empty_cache()
+
+
+
+if __name__ == '__main__':
+    main()
