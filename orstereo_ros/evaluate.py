@@ -1,0 +1,312 @@
+"""Evaluate stereo backends side by side on scenes with GT: `python -m orstereo_ros.evaluate`.
+
+    python -m orstereo_ros.evaluate ../shared/data --backend sgbm orstereo --json out.json \
+        --out pictures/ [--scale 4] [--weights W --device cuda --phase1-width 1024 ...]
+
+Inputs are scene folders/files or dataset roots (scenes found by format sniffing, see
+training.datasets). Per scene and backend: EPE and bad-1/2/3 (%) on non-occluded GT pixels
+('_noc'; all GT pixels where the format has no occlusion GT) and on all GT pixels ('_all'),
+occlusion IoU where GT occlusion exists, seconds per frame, and peak memory. Memory: on CUDA,
+torch.cuda.max_memory_allocated during the call (MB); on CPU, the peak resident set size
+sampled every 2 ms during the call minus the RSS just before it (MB; memory the allocator
+kept from an earlier, larger call is not counted again, so small scenes after big ones can
+read ~0), plus the absolute peak RSS of the process ('peak_rss_mb'). tracemalloc misses
+torch/cv2 allocations, and ru_maxrss is a lifetime high-water mark that cannot go down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from orstereo_ros.engine import create_backend
+from orstereo_ros.errors import ConfigError, InputError, OrstereoError
+from orstereo_ros.metrics import disparity_metrics, occlusion_iou
+from orstereo_ros.training.datasets import (
+    StereoSample,
+    find_scenes,
+    has_ground_truth,
+    load_scene,
+)
+from orstereo_ros.visualize import colorize_disparity, error_map, occlusion_image, write_png
+
+METRIC_KEYS = ('epe_noc', 'bad1_noc', 'bad2_noc', 'bad3_noc', 'epe_all', 'bad1_all', 'bad2_all',
+               'bad3_all', 'occ_iou', 'seconds', 'peak_memory_mb', 'peak_rss_mb')
+ENGINE_OPTIONS = ('weights', 'device', 'phase1_width', 'patch_size', 'patch_overlap',
+                  'rru_iterations', 'patch_batch')
+
+
+def scale_sample(sample: StereoSample, k: float) -> StereoSample:
+    """Upsample a scene by k: images bicubic; GT disparity nearest (no blending across edges
+    or into unknown pixels) with values x k; masks nearest."""
+    if k == 1.0:
+        return sample
+    if not k > 0:
+        raise ConfigError(f'--scale must be > 0, got {k}')
+    h, w = sample.left.shape[:2]
+    size = (max(1, round(w * k)), max(1, round(h * k)))
+    interp = cv2.INTER_CUBIC if k > 1 else cv2.INTER_AREA
+
+    def nearest(a: np.ndarray) -> np.ndarray:
+        return cv2.resize(a, size, interpolation=cv2.INTER_NEAREST)
+
+    disp = None if sample.disparity is None else nearest(sample.disparity) * np.float32(k)
+    return StereoSample(
+        left=cv2.resize(sample.left, size, interpolation=interp),
+        right=cv2.resize(sample.right, size, interpolation=interp),
+        disparity=disp,
+        valid=nearest(sample.valid.astype(np.uint8)) > 0,
+        nonocc=None if sample.nonocc is None else nearest(sample.nonocc.astype(np.uint8)) > 0,
+        name=sample.name, path=sample.path, format=sample.format)
+
+
+def sgbm_range(sample: StereoSample, default: int = 256) -> int:
+    """Disparity range for SGBM: max GT x 1.1 rounded up to a multiple of 16."""
+    if sample.disparity is None or not sample.valid.any():
+        return default
+    top = float(np.nanmax(sample.disparity)) * 1.1
+    return max(16, int(math.ceil(top / 16.0)) * 16)
+
+
+def _rss_bytes() -> int:
+    try:
+        with open('/proc/self/statm') as f:
+            return int(f.read().split()[1]) * os.sysconf('SC_PAGE_SIZE')
+    except (OSError, ValueError, IndexError):
+        import resource
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+class PeakMemory:
+    """Context manager: peak memory (MB) used during the block, CUDA or host RSS."""
+
+    def __init__(self, cuda: bool = False, interval_s: float = 0.002) -> None:
+        self.cuda, self.interval_s = cuda, interval_s
+        self.peak_mb = self.peak_rss_mb = float('nan')
+
+    def __enter__(self) -> PeakMemory:
+        if self.cuda:
+            import torch
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+            self._base = torch.cuda.memory_allocated()
+            return self
+        self._base = _rss_bytes()
+        self._peak = self._base
+        self._stop = threading.Event()
+
+        def poll() -> None:
+            while not self._stop.is_set():
+                self._peak = max(self._peak, _rss_bytes())
+                self._stop.wait(self.interval_s)
+
+        self._thread = threading.Thread(target=poll, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.cuda:
+            import torch
+            torch.cuda.synchronize()
+            self.peak_mb = torch.cuda.max_memory_allocated() / 2**20
+            return
+        self._stop.set()
+        self._thread.join()
+        self._peak = max(self._peak, _rss_bytes())
+        self.peak_mb = (self._peak - self._base) / 2**20
+        self.peak_rss_mb = self._peak / 2**20
+
+
+class BackendPool:
+    """Builds each backend once; SGBM is rebuilt per disparity range (it is cheap). Learned
+    backends keep their own max_disparity default (one model for every scene)."""
+
+    def __init__(self, options: dict[str, Any]) -> None:
+        self.options = options
+        self._cache: dict[tuple[str, int | None], Any] = {}
+
+    def get(self, name: str, max_disparity: int) -> Any:
+        key = (name, max_disparity if name == 'sgbm' else None)
+        if key not in self._cache:
+            opts = dict(self.options)
+            if name == 'sgbm':
+                opts['max_disparity'] = max_disparity
+            self._cache[key] = create_backend(name, **opts)
+        return self._cache[key]
+
+
+def evaluate_one(backend: Any, sample: StereoSample, cuda: bool = False
+                 ) -> tuple[dict[str, float], Any]:
+    """Run one backend on one sample; metrics dict (METRIC_KEYS) and the StereoResult."""
+    with PeakMemory(cuda) as mem:
+        t0 = time.perf_counter()
+        result = backend.infer(sample.left, sample.right)
+        seconds = time.perf_counter() - t0
+    metrics: dict[str, float] = {}
+    if sample.disparity is not None:
+        metrics.update(disparity_metrics(result.disparity, sample.disparity, sample.valid,
+                                         sample.nonocc))
+    else:
+        metrics.update({k: float('nan') for k in METRIC_KEYS[:8]})
+    gt_occ = sample.occlusion
+    metrics['occ_iou'] = (occlusion_iou(result.occlusion >= 0.5, gt_occ, sample.valid)
+                          if gt_occ is not None else float('nan'))
+    metrics['seconds'] = seconds
+    metrics['peak_memory_mb'] = mem.peak_mb
+    metrics['peak_rss_mb'] = mem.peak_rss_mb
+    return metrics, result
+
+
+def _mean(rows: Sequence[dict[str, float]]) -> dict[str, float]:
+    out = {}
+    for k in METRIC_KEYS:
+        vals = np.array([r.get(k, float('nan')) for r in rows], np.float64)
+        out[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float('nan')
+    return out
+
+
+def _fmt(v: float, digits: int = 2) -> str:
+    return '-' if v is None or not math.isfinite(v) else f'{v:.{digits}f}'
+
+
+def markdown_table(report: dict[str, Any]) -> str:
+    """The report as a Markdown table: one row per scene and backend, then the means."""
+    head = ('| scene | backend | EPE noc | bad-2 noc | EPE all | bad-2 all | occ IoU | s | '
+            'peak MB |')
+    lines = [head, '|' + '---|' * 9]
+    for name, entry in report['backends'].items():
+        rows = list(entry['scenes'].items()) + [('**mean**', entry['mean'])]
+        for scene, m in rows:
+            lines.append(
+                f"| {scene} | {name} | {_fmt(m['epe_noc'])} | {_fmt(m['bad2_noc'])} | "
+                f"{_fmt(m['epe_all'])} | {_fmt(m['bad2_all'])} | {_fmt(m['occ_iou'], 3)} | "
+                f"{_fmt(m['seconds'], 3)} | {_fmt(m['peak_memory_mb'], 0)} |")
+    return '\n'.join(lines)
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def _slug(name: str) -> str:
+    return re.sub(r'[^A-Za-z0-9_.-]+', '__', name).strip('_') or 'scene'
+
+
+def collect_scenes(paths: Sequence[str | Path], include_no_gt: bool = False) -> list[Path]:
+    """Scene paths under each input (a scene itself or a dataset root), in order, no repeats."""
+    out: list[Path] = []
+    for p in paths:
+        scenes = find_scenes(p)
+        if not scenes:
+            raise InputError(f'no stereo scene found under {p}')
+        for s in scenes:
+            if (include_no_gt or has_ground_truth(s)) and s not in out:
+                out.append(s)
+    return out
+
+
+def run(paths: Sequence[str | Path], backends: Sequence[str], scale: float = 1.0,
+        options: dict[str, Any] | None = None, out_dir: Path | None = None,
+        include_no_gt: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Evaluate `backends` on every scene; returns the report dict (see --json)."""
+    options = {k: v for k, v in (options or {}).items() if v is not None}
+    cuda = str(options.get('device', '')).startswith('cuda')
+    scenes = collect_scenes(paths, include_no_gt)
+    if not scenes:
+        raise InputError(f'no scene with ground truth under {list(map(str, paths))}')
+    pool = BackendPool(options)
+    report: dict[str, Any] = {
+        'scale': scale, 'options': {k: str(v) for k, v in options.items()},
+        'scenes': [], 'backends': {b: {'scenes': {}, 'mean': {}} for b in backends}}
+    bar = tqdm(total=len(scenes) * len(backends), desc='evaluate', disable=not progress,
+               file=sys.stderr)
+    for path in scenes:
+        sample = scale_sample(load_scene(path), scale)
+        ndisp = sgbm_range(sample)
+        report['scenes'].append({'name': sample.name, 'path': str(path), 'format': sample.format,
+                                 'size': list(sample.left.shape[:2]), 'sgbm_range': ndisp,
+                                 'nonocc_gt': sample.nonocc is not None})
+        vmax = float(np.nanmax(sample.disparity)) if sample.valid.any() else None
+        if out_dir is not None and sample.disparity is not None:
+            write_png(out_dir / f'{_slug(sample.name)}_gt.png',
+                      colorize_disparity(sample.disparity, 0.0, vmax))
+        for name in backends:
+            bar.set_postfix_str(f'{sample.name} {name}')
+            metrics, result = evaluate_one(pool.get(name, ndisp), sample, cuda)
+            report['backends'][name]['scenes'][sample.name] = metrics
+            if out_dir is not None:
+                stem = out_dir / name / _slug(sample.name)
+                write_png(f'{stem}_disparity.png', colorize_disparity(result.disparity, 0.0, vmax))
+                write_png(f'{stem}_occlusion.png',
+                          occlusion_image(result.occlusion, sample.occlusion))
+                if sample.disparity is not None:
+                    write_png(f'{stem}_error.png',
+                              error_map(result.disparity, sample.disparity, sample.valid))
+            bar.update(1)
+    bar.close()
+    for entry in report['backends'].values():
+        entry['mean'] = _mean(list(entry['scenes'].values()))
+    return report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='python -m orstereo_ros.evaluate',
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument('paths', nargs='+', help='scene folders/files or dataset roots')
+    ap.add_argument('--backend', nargs='+', default=['sgbm'],
+                    help='one or more of sgbm, orstereo, orstereo_phase1')
+    ap.add_argument('--scale', type=float, default=1.0,
+                    help='upsample each scene by K (disparity x K) to exercise phase 2')
+    ap.add_argument('--json', type=Path, help='write every number here')
+    ap.add_argument('--out', type=Path, help='folder for disparity / error / occlusion PNGs')
+    ap.add_argument('--include-no-gt', action='store_true',
+                    help='also run scenes without GT (timing and pictures only)')
+    ap.add_argument('--no-progress', action='store_true')
+    ap.add_argument('--weights', help='orstereo checkpoint (.safetensors)')
+    ap.add_argument('--device', help="torch device, e.g. 'cpu' or 'cuda'")
+    ap.add_argument('--phase1-width', type=int)
+    ap.add_argument('--patch-size', type=int)
+    ap.add_argument('--patch-overlap', type=int)
+    ap.add_argument('--rru-iterations', type=int)
+    ap.add_argument('--patch-batch', type=int)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; prints the Markdown table, returns the exit status."""
+    args = build_parser().parse_args(argv)
+    options = {k: getattr(args, k) for k in ENGINE_OPTIONS}
+    try:
+        report = run(args.paths, args.backend, args.scale, options, args.out,
+                     args.include_no_gt, progress=not args.no_progress)
+    except OrstereoError as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    print(markdown_table(report))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(_json_safe(report), indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
