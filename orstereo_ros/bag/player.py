@@ -1,0 +1,140 @@
+"""Publish a bag's messages with their recorded timing (like `ros2 bag play`)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from orstereo_ros.bag.msgdefs import message_class
+from orstereo_ros.bag.qos import playback_profile
+from orstereo_ros.bag.reader import BagReader
+from orstereo_ros.errors import BagError
+
+__all__ = ['PlayOptions', 'PlayStats', 'play']
+
+
+@dataclass
+class PlayOptions:
+    """Playback settings (names follow `ros2 bag play`)."""
+
+    rate: float = 1.0                  # time factor: 2.0 plays twice as fast
+    start_offset_s: float = 0.0        # skip this much of the bag's start
+    loop: bool = False
+    remap: dict[str, str] = field(default_factory=dict)  # bag topic -> published topic
+    topics: list[str] | None = None    # None = every topic
+    clock_hz: float = 0.0              # > 0: publish /clock (rosgraph_msgs/Clock) at this rate
+    delay_s: float = 0.0               # wait before the first message
+    wait_for_subscribers_s: float = 0.0  # wait up to this long for every topic to be matched
+    loops: int = 0                     # with loop: stop after this many passes (0 = forever)
+
+
+@dataclass
+class PlayStats:
+    """What a playback published."""
+
+    messages: int = 0
+    passes: int = 0
+    seconds: float = 0.0
+    per_topic: dict[str, int] = field(default_factory=dict)
+
+    def line(self) -> str:
+        """One-line summary."""
+        return (f'published {self.messages} messages on {len(self.per_topic)} topics in '
+                f'{self.seconds:.2f} s ({self.passes} pass{"es" if self.passes != 1 else ""})')
+
+
+def _resolve(name: str) -> str:
+    return name if name.startswith('/') else '/' + name
+
+
+def play(node: Any, reader: BagReader, options: PlayOptions | None = None, *,
+         should_stop: Callable[[], bool] = lambda: False,
+         on_message: Callable[[str], None] | None = None) -> PlayStats:
+    """Publish `reader`'s messages from `node`, sleeping so that log-time gaps / rate elapse.
+
+    Raw CDR payloads are published as recorded (no decode). Each topic gets the QoS
+    `ros2 bag play` would offer for its recorded offers.
+
+    Raises:
+        BagError: a topic's type is not installed, or the bag is damaged (after publishing
+            what was readable before the damage).
+    """
+    options = options or PlayOptions()
+    if options.rate <= 0:
+        raise BagError(f'rate must be > 0, got {options.rate}')
+    topics = reader.topics
+    selected = reader._resolve_topics(options.topics) if options.topics else set(topics)
+    publishers = {}
+    for name in sorted(selected):
+        info = topics[name]
+        cls = message_class(info.type)
+        out = _resolve(options.remap.get(name, options.remap.get(_resolve(name), name)))
+        publishers[name] = node.create_publisher(
+            cls, out, playback_profile(info.qos_profiles).to_rclpy())
+    clock_pub = None
+    if options.clock_hz > 0:
+        from rclpy.qos import QoSProfile
+        from rosgraph_msgs.msg import Clock
+
+        clock_pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10))
+    _wait_for_subscribers(publishers, options.wait_for_subscribers_s, should_stop)
+    if options.delay_s > 0:
+        _sleep_until(time.monotonic() + options.delay_s, should_stop)
+    first, _ = reader.time_range()
+    start_ns = first + round(options.start_offset_s * 1e9)
+    stats = PlayStats(per_topic={name: 0 for name in publishers})
+    began = time.monotonic()
+    last_clock = [0.0]
+
+    def publish_clock(bag_ns: int) -> None:
+        if clock_pub is None or time.monotonic() - last_clock[0] < 1.0 / options.clock_hz:
+            return
+        from rosgraph_msgs.msg import Clock
+
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(bag_ns, 1_000_000_000)
+        clock_pub.publish(msg)
+        last_clock[0] = time.monotonic()
+
+    while not should_stop():
+        wall0 = time.monotonic()
+        for item in reader.messages(selected, start_ns=start_ns, decode=False):
+            target = wall0 + (item.log_time_ns - start_ns) / 1e9 / options.rate
+            while not should_stop():
+                now = time.monotonic()
+                bag_now = start_ns + round((now - wall0) * options.rate * 1e9)
+                publish_clock(min(bag_now, item.log_time_ns))
+                if now >= target:
+                    break
+                step = target - now if clock_pub is None else min(target - now,
+                                                                  1.0 / options.clock_hz)
+                time.sleep(max(step, 0.0))
+            if should_stop():
+                break
+            publishers[item.topic].publish(item.data)
+            stats.messages += 1
+            stats.per_topic[item.topic] += 1
+            if on_message is not None:
+                on_message(item.topic)
+        stats.passes += 1
+        if reader.errors:
+            raise reader.errors[0]
+        if not options.loop or (options.loops and stats.passes >= options.loops):
+            break
+    stats.seconds = time.monotonic() - began
+    return stats
+
+
+def _sleep_until(deadline: float, should_stop: Callable[[], bool]) -> None:
+    while not should_stop() and time.monotonic() < deadline:
+        time.sleep(min(0.05, max(deadline - time.monotonic(), 0.0)))
+
+
+def _wait_for_subscribers(publishers: dict[str, Any], timeout_s: float,
+                          should_stop: Callable[[], bool]) -> None:
+    deadline = time.monotonic() + timeout_s
+    while (timeout_s > 0 and not should_stop() and time.monotonic() < deadline
+           and any(p.get_subscription_count() == 0 for p in publishers.values())):
+        time.sleep(0.05)

@@ -1,0 +1,94 @@
+"""replay: publish a bag's topics with their original timing, like `ros2 bag play`.
+
+    python -m orstereo_ros.replay flight_bag --rate 0.5 --loop \\
+        --remap /stereo/left/image_rect:=/cam/left/image_rect --clock 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from typing import Any
+
+from orstereo_ros.bag.player import PlayOptions, play
+from orstereo_ros.bag.reader import BagReader
+from orstereo_ros.errors import OrstereoError
+
+
+def _remap(text: str) -> tuple[str, str]:
+    src, sep, dst = text.partition(':=')
+    if not sep or not src or not dst:
+        raise argparse.ArgumentTypeError(f'expected FROM:=TO, got {text!r}')
+    return src, dst
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface."""
+    p = argparse.ArgumentParser(prog='replay', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('bag', help='bag folder or .mcap file')
+    p.add_argument('-r', '--rate', type=float, default=1.0, help='time factor (default 1.0)')
+    p.add_argument('--start-offset', type=float, default=0.0,
+                   help='start this many seconds into the bag')
+    p.add_argument('-l', '--loop', action='store_true', help='play again and again')
+    p.add_argument('--loops', type=int, default=0, help='with --loop: passes (0 = forever)')
+    p.add_argument('--topics', nargs='+', help='only these topics (default all)')
+    p.add_argument('--remap', '-m', type=_remap, action='append', default=[],
+                   metavar='FROM:=TO', help='publish a bag topic under another name')
+    p.add_argument('--clock', type=float, nargs='?', const=40.0, default=0.0, metavar='HZ',
+                   help='publish /clock at HZ (default 40 when given without a value)')
+    p.add_argument('-d', '--delay', type=float, default=0.0,
+                   help='sleep this long before playing (s)')
+    p.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
+                   help='wait up to S seconds until every topic has a subscriber')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    import rclpy
+    from rclpy.node import Node
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    options = PlayOptions(rate=args.rate, start_offset_s=args.start_offset, loop=args.loop,
+                          loops=args.loops, remap=dict(args.remap), topics=args.topics,
+                          clock_hz=args.clock, delay_s=args.delay,
+                          wait_for_subscribers_s=args.wait_for_subscribers)
+    rclpy.init(args=None, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = Node('orstereo_replay')
+    bar = None
+    try:
+        with BagReader(args.bag, on_error='stop') as reader:
+            total = sum(t.message_count for name, t in reader.topics.items()
+                        if not args.topics or name in reader._resolve_topics(args.topics))
+            if not args.no_progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=total if not args.loop else None, desc='replay', unit='msg',
+                           dynamic_ncols=True)
+            stats = play(node, reader, options, should_stop=stop.is_set,
+                         on_message=(lambda _topic: bar.update(1)) if bar else None)
+    except OrstereoError as err:
+        print(f'replay: {err}', file=sys.stderr)
+        return 1
+    finally:
+        if bar is not None:
+            bar.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(f'replay: {args.bag}: {stats.line()}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

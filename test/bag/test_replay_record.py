@@ -1,0 +1,75 @@
+"""replay -> DDS (localhost) -> record: the recorded bag holds the replayed messages."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+
+import pytest
+
+from orstereo_ros import make_sample_bag
+from orstereo_ros.bag.reader import BagReader
+
+TOPICS = ['/stereo/left/image_rect', '/stereo/left/camera_info', '/stereo/right/image_rect',
+          '/stereo/right/camera_info']
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    return env
+
+
+def test_replayed_bag_is_recorded_back_with_identical_payloads_and_timing(tmp_path):
+    bag = tmp_path / 'sample'
+    assert make_sample_bag.main([str(bag), '--synthetic', '--size', '64x48', '--frames', '4',
+                                 '--max-disparity', '8', '--rate', '5']) == 0
+    out = tmp_path / 'recorded.mcap'
+    env = _env(67)
+    recorder = subprocess.Popen(
+        [sys.executable, '-m', 'orstereo_ros.record', str(out), '--topics', *TOPICS,
+         '--messages', '4', '--duration', '60'], env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(1.0)
+        began = time.monotonic()
+        replay = subprocess.run(
+            [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress',
+             '--wait-for-subscribers', '20'], env=env, capture_output=True, text=True,
+            timeout=90)
+        assert replay.returncode == 0, replay.stderr
+        assert 'published 16 messages on 4 topics' in replay.stdout
+        # 4 frames at 5 Hz: the last frame goes out 0.6 s after the first.
+        assert time.monotonic() - began >= 0.6
+        rec_out, _ = recorder.communicate(timeout=60)
+    finally:
+        if recorder.poll() is None:
+            recorder.terminate()
+            recorder.wait(10)
+    assert recorder.returncode == 0, rec_out
+    with BagReader(bag) as src, BagReader(out) as rec:
+        assert {t: i.message_count for t, i in rec.topics.items()} == dict.fromkeys(TOPICS, 4)
+        sent = [(m.topic, m.log_time_ns, m.data) for m in src.messages()]
+        got = [(m.topic, m.log_time_ns, m.data) for m in rec.messages()]
+        assert rec.topics['/stereo/left/image_rect'].qos_profiles[0].reliability == 'best_effort'
+    assert sorted(got) == sorted(sent)
+
+
+@pytest.mark.parametrize('rate', [4.0])
+def test_replay_rate_factor_shortens_playback(tmp_path, rate):
+    bag = tmp_path / 'slow'
+    assert make_sample_bag.main([str(bag), '--synthetic', '--size', '32x24', '--frames', '3',
+                                 '--max-disparity', '4', '--rate', '1']) == 0
+    replay = subprocess.run(
+        [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress', '--rate',
+         str(rate), '--remap', '/stereo/left/image_rect:=/cam/left', '--clock', '50'],
+        env=_env(68), capture_output=True, text=True, timeout=60)
+    assert replay.returncode == 0, replay.stderr
+    match = re.search(r'published 12 messages on 4 topics in ([0-9.]+) s', replay.stdout)
+    assert match, replay.stdout
+    # 2 s of bag at 4x: 0.5 s of playback.
+    assert 0.5 <= float(match.group(1)) < 1.0
