@@ -1,0 +1,101 @@
+"""Accuracy of a recorded or processed output bag against a sample bag's ground truth."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from orstereo_ros.bag.reader import BagReader
+from orstereo_ros.bag.sample import load_ground_truth
+from orstereo_ros.errors import BagError
+
+__all__ = ['BagAccuracy', 'evaluate_output_bag']
+
+
+@dataclass
+class BagAccuracy:
+    """Per-frame metrics (orstereo_ros.metrics.disparity_metrics) and their means."""
+
+    frames: int = 0
+    frames_with_gt: int = 0
+    per_frame: list[dict[str, float]] = field(default_factory=list)
+    previews: list[Path] = field(default_factory=list)
+
+    def mean(self, key: str) -> float:
+        """Mean of one metric over the frames with GT (NaN when none)."""
+        values = [m[key] for m in self.per_frame if key in m]
+        return float(np.mean(values)) if values else float('nan')
+
+    def line(self) -> str:
+        """'5 frames, EPE 1.23 px (non-occluded), bad-2 4.5 %' or '5 frames, no GT'."""
+        if not self.per_frame:
+            return f'{self.frames} frames, no ground truth'
+        return (f'{self.frames} frames, EPE {self.mean("epe_noc"):.2f} px non-occluded '
+                f'({self.mean("epe_all"):.2f} px all), bad-2 {self.mean("bad2_noc"):.1f} % '
+                f'over {self.frames_with_gt} frames with GT')
+
+
+def evaluate_output_bag(output_bag: str | os.PathLike[str], sample_bag: str | os.PathLike[str],
+                        *, topic: str | None = None, previews: str | os.PathLike[str] | None = None
+                        ) -> BagAccuracy:
+    """Compare every DisparityImage of `output_bag` with the GT beside `sample_bag`.
+
+    Frames are matched by header stamp. DisparityImage values are offset-adjusted
+    (d - (cx_l - cx_r)); the offset is recovered from the sample bag's camera_info.
+    previews: folder for colourised disparity PNGs (frame_<i>.png), created if needed.
+
+    Raises:
+        BagError: no DisparityImage topic, or several and `topic` not given.
+    """
+    from orstereo_ros.geometry import StereoGeometry
+    from orstereo_ros.metrics import disparity_metrics
+    from orstereo_ros.ros.messages import disparity_image_to_numpy
+
+    gt = load_ground_truth(sample_bag)
+    offset = 0.0
+    with BagReader(sample_bag) as src:
+        infos = [n for n, t in src.topics.items() if t.type == 'sensor_msgs/msg/CameraInfo']
+        left = next((n for n in infos if 'left' in n), None)
+        right = next((n for n in infos if 'right' in n), None)
+        if left and right:
+            geometry = StereoGeometry.from_camera_info(next(src.messages(left)).msg,
+                                                       next(src.messages(right)).msg)
+            offset = geometry.disparity_offset
+    result = BagAccuracy()
+    out_dir = Path(previews) if previews is not None else None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    with BagReader(output_bag) as reader:
+        candidates = [n for n, t in reader.topics.items()
+                      if t.type == 'stereo_msgs/msg/DisparityImage']
+        if topic is None:
+            if len(candidates) != 1:
+                raise BagError(f'{output_bag}: expected one DisparityImage topic, found '
+                               f'{candidates}; name it')
+            topic = candidates[0]
+        for i, item in enumerate(reader.messages(topic)):
+            stored = disparity_image_to_numpy(item.msg)
+            valid_pred = stored > item.msg.min_disparity - 1e-6
+            disp = np.where(valid_pred, stored + np.float32(offset), np.nan).astype(np.float32)
+            result.frames += 1
+            stamp = int(item.msg.header.stamp.sec) * 1_000_000_000 + item.msg.header.stamp.nanosec
+            if out_dir is not None:
+                from orstereo_ros.visualize import colorize_disparity, write_png
+
+                path = out_dir / f'frame_{i:04d}.png'
+                write_png(path, colorize_disparity(disp))
+                result.previews.append(path)
+            if gt is None:
+                continue
+            try:
+                gt_disp, nonocc = gt.for_stamp(stamp)
+            except KeyError:
+                continue
+            pred = np.where(np.isfinite(disp), disp, 0.0).astype(np.float32)
+            result.per_frame.append(disparity_metrics(pred, gt_disp, np.isfinite(gt_disp),
+                                                      nonocc))
+            result.frames_with_gt += 1
+    return result
