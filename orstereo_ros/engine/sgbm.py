@@ -84,9 +84,11 @@ class SgbmBackend:
         in_view = (xr >= 0) & (xr < w)
         rows = np.arange(h)[:, None]
         dr_at = disp_r[rows, np.clip(xr, 0, w - 1)]
-        consistent = in_view & (dr_at >= 0) & (np.abs(dr_at - disp_l) <= self.config.lr_tolerance)
-        occluded = valid_l & ~consistent
-        good = valid_l & consistent
+        # Occluded: no left match (SGBM invalid), match out of view, or a valid right-view
+        # disparity that disagrees (left-right check). Unknown right values do not count.
+        inconsistent = in_view & (dr_at >= 0) & (np.abs(dr_at - disp_l) > self.config.lr_tolerance)
+        occluded = ~valid_l | (valid_l & ~in_view) | (valid_l & inconsistent)
+        good = valid_l & in_view & ~inconsistent
         dense = fill_holes_rowwise(disp_l, good)
         t2 = time.perf_counter()
         return StereoResult(
