@@ -46,7 +46,7 @@ from orstereo_ros.visualize import colorize_disparity, error_map, occlusion_imag
 METRIC_KEYS = ('epe_noc', 'bad1_noc', 'bad2_noc', 'bad3_noc', 'epe_all', 'bad1_all', 'bad2_all',
                'bad3_all', 'occ_iou', 'seconds', 'peak_memory_mb', 'peak_rss_mb')
 ENGINE_OPTIONS = ('weights', 'device', 'phase1_width', 'patch_size', 'patch_overlap',
-                  'rru_iterations', 'patch_batch')
+                  'rru_iterations', 'patch_batch', 'initializer')
 
 
 def scale_sample(sample: StereoSample, k: float) -> StereoSample:
@@ -132,7 +132,7 @@ class PeakMemory:
 
 class BackendPool:
     """Builds each backend once; SGBM is rebuilt per disparity range (it is cheap). Learned
-    backends keep their own max_disparity default (one model for every scene)."""
+    backends are built once and given each scene's range (used by their SGBM initializer)."""
 
     def __init__(self, options: dict[str, Any]) -> None:
         self.options = options
@@ -145,7 +145,10 @@ class BackendPool:
             if name == 'sgbm':
                 opts['max_disparity'] = max_disparity
             self._cache[key] = create_backend(name, **opts)
-        return self._cache[key]
+        backend = self._cache[key]
+        if name != 'sgbm' and hasattr(backend, 'configure'):
+            backend.configure(max_disparity=max_disparity)
+        return backend
 
 
 def evaluate_one(backend: Any, sample: StereoSample, cuda: bool = False
@@ -288,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--patch-overlap', type=int)
     ap.add_argument('--rru-iterations', type=int)
     ap.add_argument('--patch-batch', type=int)
+    ap.add_argument('--initializer', choices=['network', 'sgbm'],
+                    help="orstereo phase-1 initial estimate: the network's BDE/BME or SGBM")
     return ap
 
 
