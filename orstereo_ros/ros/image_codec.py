@@ -6,7 +6,7 @@ rclpy messages and decoded bag messages (`data` as bytes) both work.
 
 from __future__ import annotations
 
-import array
+import array as _array
 from typing import Any, NamedTuple
 
 import cv2
@@ -68,7 +68,7 @@ def _is_bayer(encoding: str) -> bool:
 
 
 def _data_buffer(data: Any) -> np.ndarray:
-    """Zero-copy uint8 view of a message's data (array.array, bytes, memoryview, ndarray)."""
+    """Zero-copy uint8 view of a message's data (_array.array, bytes, memoryview, ndarray)."""
     if isinstance(data, np.ndarray):
         return data.reshape(-1).view(np.uint8)
     try:
@@ -163,35 +163,35 @@ def make_header(header: Header | None = None, frame_id: str | None = None,
     return out
 
 
-def allocate_bytes(nbytes: int) -> tuple[array.array, np.ndarray]:
-    """A zero-filled array.array('B') (what rclpy stores in uint8[] fields) and a writable
+def allocate_bytes(nbytes: int) -> tuple[_array.array, np.ndarray]:
+    """A zero-filled _array.array('B') (what rclpy stores in uint8[] fields) and a writable
     numpy view of it, so that a message's data can be written in place without a copy."""
-    buf = array.array('B', b'\0') * nbytes if nbytes else array.array('B')
+    buf = _array.array('B', b'\0') * nbytes if nbytes else _array.array('B')
     view = np.frombuffer(buf, dtype=np.uint8) if nbytes else np.empty(0, np.uint8)
     return buf, view
 
 
-def set_data(msg: Any, data: array.array) -> None:
-    """Store an array.array('B') in a message's uint8[] field without a copy.
+def set_data(msg: Any, data: _array.array) -> None:
+    """Store an _array.array('B') in a message's uint8[] field without a copy.
 
-    The generated setter copies the whole buffer (array.array('B', value)) unless
+    The generated setter copies the whole buffer (_array.array('B', value)) unless
     ROS_PYTHON_CHECK_FIELDS is set, which costs ~0.1 s for a 4K point cloud; the generated
     classes keep the field in the `_data` slot, so store it there (the type is the one the
     setter would produce).
     """
-    if isinstance(data, array.array) and data.typecode == 'B' and hasattr(msg, '_data'):
+    if isinstance(data, _array.array) and data.typecode == 'B' and hasattr(msg, '_data'):
         msg._data = data
     else:
         msg.data = data
 
 
-def numpy_to_image(array_: np.ndarray, encoding: str, header: Header | None = None,
+def numpy_to_image(array: np.ndarray, encoding: str, header: Header | None = None,
                    frame_id: str | None = None, stamp: Any = None, *, step: int | None = None,
                    is_bigendian: bool = False) -> Image:
     """Encode an array as a sensor_msgs/Image.
 
     Args:
-        array_: (H, W) or (H, W, C) with the encoding's dtype and channel count (bayer:
+        array: (H, W) or (H, W, C) with the encoding's dtype and channel count (bayer:
             the raw (H, W) mosaic).
         encoding: a key of ENCODINGS.
         header, frame_id, stamp: see make_header; stamp is int ns or a Time.
@@ -201,7 +201,7 @@ def numpy_to_image(array_: np.ndarray, encoding: str, header: Header | None = No
         InputError: unsupported encoding, or an array whose dtype / shape does not fit it.
     """
     layout = _layout(encoding)
-    arr = np.asarray(array_)
+    arr = np.asarray(array)
     expected_ndim = 2 if layout.channels == 1 else 3
     if arr.ndim == 3 and layout.channels == 1 and arr.shape[2] == 1:
         arr = arr[:, :, 0]
