@@ -68,7 +68,7 @@ def _is_bayer(encoding: str) -> bool:
 
 
 def _data_buffer(data: Any) -> np.ndarray:
-    """Zero-copy uint8 view of a message's data (_array.array, bytes, memoryview, ndarray)."""
+    """Zero-copy uint8 view of a message's data (array.array, bytes, memoryview, ndarray)."""
     if isinstance(data, np.ndarray):
         return data.reshape(-1).view(np.uint8)
     try:
@@ -164,7 +164,7 @@ def make_header(header: Header | None = None, frame_id: str | None = None,
 
 
 def allocate_bytes(nbytes: int) -> tuple[_array.array, np.ndarray]:
-    """A zero-filled _array.array('B') (what rclpy stores in uint8[] fields) and a writable
+    """A zero-filled array.array('B') (what rclpy stores in uint8[] fields) and a writable
     numpy view of it, so that a message's data can be written in place without a copy."""
     buf = _array.array('B', b'\0') * nbytes if nbytes else _array.array('B')
     view = np.frombuffer(buf, dtype=np.uint8) if nbytes else np.empty(0, np.uint8)
@@ -172,9 +172,9 @@ def allocate_bytes(nbytes: int) -> tuple[_array.array, np.ndarray]:
 
 
 def set_data(msg: Any, data: _array.array) -> None:
-    """Store an _array.array('B') in a message's uint8[] field without a copy.
+    """Store an array.array('B') in a message's uint8[] field without a copy.
 
-    The generated setter copies the whole buffer (_array.array('B', value)) unless
+    The generated setter copies the whole buffer (array.array('B', value)) unless
     ROS_PYTHON_CHECK_FIELDS is set, which costs ~0.1 s for a 4K point cloud; the generated
     classes keep the field in the `_data` slot, so store it there (the type is the one the
     setter would produce).
