@@ -26,8 +26,8 @@ if weights:
 
 # Executables: each is a console script (lib/orstereo_ros/<name>, found by `ros2 run`) and
 # also runs as `python -m orstereo_ros.<name>`.
-executables = ['stereo_node', 'replay', 'process_bag', 'make_sample_bag', 'evaluate', 'train',
-               'benchmark']
+executables = ['stereo_node', 'replay', 'record', 'process_bag', 'make_sample_bag', 'evaluate',
+               'train', 'benchmark']
 
 setup(
     name=package_name,
