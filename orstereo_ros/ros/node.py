@@ -1,0 +1,573 @@
+"""StereoNode: rectified stereo pair in, DisparityImage, depth, occlusion, PointCloud2 and
+/diagnostics out (docs/NODE.md).
+
+Callbacks only queue messages into the synchronizer; the engine runs in an InferenceWorker
+thread that always takes the newest matched set, so the executor never blocks and a slow
+model drops old sets (counted) instead of building a backlog.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from std_msgs.msg import Header
+from stereo_msgs.msg import DisparityImage
+
+from orstereo_ros.engine import create_backend
+from orstereo_ros.engine.result import StereoBackend, StereoResult
+from orstereo_ros.engine.sgbm import SgbmBackend
+from orstereo_ros.errors import InputError, OrstereoError
+from orstereo_ros.geometry import StereoGeometry
+from orstereo_ros.ros import params as P
+from orstereo_ros.ros.diagnostics import NodeStats, make_status
+from orstereo_ros.ros.image_codec import image_to_rgb, make_header, numpy_to_image
+from orstereo_ros.ros.messages import make_depth_image, make_disparity_image, make_point_cloud
+from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer, stamp_ns
+from orstereo_ros.ros.worker import InferenceWorker, infer_with_oom_retry, oom_error_types
+
+__all__ = ['OUTPUTS', 'BadInput', 'StereoNode']
+
+# output name -> (topic, message type); all relative, so namespaces and remaps apply.
+OUTPUTS: dict[str, tuple[str, type]] = {
+    'disparity': ('disparity', DisparityImage),
+    'depth': ('depth', Image),
+    'depth_info': ('depth/camera_info', CameraInfo),
+    'occlusion': ('occlusion', Image),
+    'occlusion_probability': ('occlusion_probability', Image),
+    'points2': ('points2', PointCloud2),
+}
+INPUTS = (('left_image', 'left/image_rect', Image), ('right_image', 'right/image_rect', Image),
+          ('left_info', 'left/camera_info', CameraInfo),
+          ('right_info', 'right/camera_info', CameraInfo))
+WARN_PERIOD_S = 5.0  # throttle: one warning per reason per period (with the count since)
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+class BadInput(InputError):
+    """A set the node drops, with the counter `reason` it is counted under."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+class StereoNode(Node):
+    """The orstereo_ros stereo node.
+
+    Args:
+        node_name: ROS node name.
+        backend: a ready StereoBackend to use instead of building one from the `backend`
+            parameter (tests; its configuration is kept until a live parameter changes it).
+        **kwargs: passed to rclpy.node.Node (namespace, context, parameter_overrides, ...).
+    """
+
+    def __init__(self, node_name: str = 'stereo_node', *,
+                 backend: StereoBackend | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self._lock = threading.RLock()
+        self._values = P.declare_parameters(self)
+        self.stats = NodeStats()
+        self.warnings: collections.deque[tuple[str, str]] = collections.deque(maxlen=50)
+        self._warned: dict[str, tuple[float, int]] = {}
+        self._pending_engine: dict[str, Any] = {}
+        self.fallback_reason = ''
+        self.backend = backend if backend is not None else self._build_backend()
+        self.sync = StereoSynchronizer(
+            queue_size=self._values['queue_size'],
+            approximate=self._values['approximate_sync'],
+            slop=self._values['approximate_sync_tolerance_seconds'])
+        self._cache_info = bool(self._values['cache_camera_info'])
+        # cache_camera_info: recent infos per side by stamp (the newest last)
+        self._infos: dict[str, collections.OrderedDict[int, CameraInfo]] = {
+            'left': collections.OrderedDict(), 'right': collections.OrderedDict()}
+        self._arrivals: collections.OrderedDict[tuple[str, int], float] = \
+            collections.OrderedDict()
+        self._cloud_published = 0.0
+
+        pub_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self.pubs = {}
+        for key, (topic, msg_type) in OUTPUTS.items():
+            self.pubs[key] = self.create_publisher(
+                msg_type, topic, pub_qos, event_callbacks=self._matched_callbacks(),
+                qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._subs: list[Any] = []
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+
+        self.worker = InferenceWorker(self.sync, self._process, self._on_worker_error)
+        self.worker.start()
+        self._update_subscriptions()
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer)
+        self.get_logger().info(
+            f'stereo_node ready: backend {self.backend_name} on {self.device}, '
+            f'{"always processing" if self._values["always_process"] else "lazy"}, '
+            f'{"approximate" if self.sync.approximate else "exact"} sync, camera_info '
+            f'{"cached" if self._cache_info else "synchronized"}')
+
+    # -- set-up -----------------------------------------------------------------------------
+
+    def _build_backend(self) -> StereoBackend:
+        v = self._values
+        name = v['backend']
+        options = dict(weights=v['weights'] or None, device=v['device'],
+                       precision=v['precision'], phase1_width=v['phase1_width'],
+                       patch_size=v['patch_size'], patch_overlap=v['patch_overlap'],
+                       rru_iterations=P.iterations(v['rru_iterations']),
+                       patch_batch=v['patch_batch'], max_disparity=v['max_disparity'],
+                       initializer=v['initializer'])
+        try:
+            return create_backend(name, **options)
+        except (OrstereoError, OSError, RuntimeError, ValueError) as err:
+            if name == 'sgbm':
+                raise
+            self.fallback_reason = f'{name} unavailable ({err}); using sgbm'
+            self.get_logger().error(f'backend {self.fallback_reason}')
+            return create_backend('sgbm', max_disparity=v['max_disparity'])
+
+    @property
+    def backend_name(self) -> str:
+        return str(getattr(self.backend, 'name', type(self.backend).__name__))
+
+    @property
+    def device(self) -> str:
+        device = getattr(self.backend, 'device', None)
+        return 'cpu (OpenCV)' if device is None else str(device)
+
+    def _matched_callbacks(self) -> PublisherEventCallbacks:
+        return PublisherEventCallbacks(matched=lambda _status: self._update_subscriptions())
+
+    def wanted_outputs(self) -> set[str]:
+        """Outputs to compute: those with a subscriber (all of them with always_process)."""
+        with self._lock:
+            always = self._values['always_process']
+            prob = self._values['publish_occlusion_probability']
+            cloud = self._values['publish_point_cloud']
+        out = set()
+        for key, pub in self.pubs.items():
+            if key == 'occlusion_probability' and not prob:
+                continue
+            if key == 'points2' and not cloud:
+                continue
+            if always or pub.get_subscription_count() > 0:
+                out.add(key)
+        return out
+
+    def _update_subscriptions(self) -> None:
+        """Lazy subscribe: inputs exist only while an output is wanted."""
+        want = bool(self.wanted_outputs())
+        with self._lock:
+            if want and not self._subs:
+                self.sync.reset()
+                for stream, topic, msg_type in INPUTS:
+                    self._subs.append(self.create_subscription(
+                        msg_type, topic, lambda msg, s=stream: self._on_input(s, msg),
+                        qos_profile_sensor_data,
+                        qos_overriding_options=QoSOverridingOptions.with_default_policies()))
+            elif not want and self._subs:
+                for sub in self._subs:
+                    self.destroy_subscription(sub)
+                self._subs = []
+
+    @property
+    def subscribed(self) -> bool:
+        """True while the input subscriptions exist."""
+        with self._lock:
+            return bool(self._subs)
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        with self._lock:
+            current = dict(self._values)
+            engine = {}
+            for param in parameters:
+                reason = P.check_change(param.name, param.value, current)
+                if reason is not None:
+                    return SetParametersResult(successful=False, reason=reason)
+                current[param.name] = P.plain_value(param.value)
+                if param.name in P.ENGINE_PARAMS:
+                    engine[param.name] = current[param.name]
+            reason = self._check_engine(P.engine_changes(engine))
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _check_engine(self, changes: Mapping[str, Any]) -> str | None:
+        config = getattr(self.backend, 'config', None)
+        if not changes or config is None:
+            return None
+        if hasattr(self.backend, 'configure'):
+            return P.check_engine_config(config, {**self._pending_engine, **changes})
+        if 'max_disparity' in changes:  # sgbm
+            return P.check_engine_config(config, {'max_disparity': changes['max_disparity']})
+        return None
+
+    def _after_set_parameters(self, parameters: list[Parameter]) -> None:
+        resubscribe = False
+        with self._lock:
+            for param in parameters:
+                if param.name not in P.SPECS:
+                    continue
+                self._values[param.name] = P.plain_value(param.value)
+                if param.name in P.ENGINE_PARAMS:
+                    self._pending_engine.update(P.engine_changes({param.name: param.value}))
+                if param.name in ('always_process', 'publish_point_cloud',
+                                  'publish_occlusion_probability'):
+                    resubscribe = True
+        if resubscribe:
+            self._update_subscriptions()
+
+    def _apply_engine_changes(self) -> None:
+        """Apply accepted engine parameters between frames (worker thread)."""
+        with self._lock:
+            changes, self._pending_engine = self._pending_engine, {}
+        if not changes:
+            return
+        if hasattr(self.backend, 'configure'):
+            self.backend.configure(**changes)
+        elif isinstance(self.backend, SgbmBackend) and 'max_disparity' in changes:
+            self.backend.config = replace(self.backend.config,
+                                          max_disparity=changes['max_disparity'])
+
+    # -- input ------------------------------------------------------------------------------
+
+    def _on_input(self, stream: str, msg: Any) -> None:
+        try:
+            stamp = stamp_ns(msg)
+        except InputError as err:
+            self._count_bad('stamp', str(err))
+            return
+        side, kind = stream.split('_')
+        self.stats.inc(f'{kind}s_received')
+        if kind == 'image':
+            now = time.monotonic()
+            with self._lock:
+                self._arrivals[(side, stamp)] = now
+                while len(self._arrivals) > 64:
+                    self._arrivals.popitem(last=False)
+            if side == 'left':
+                self.stats.input_rate.tick(now)
+            self.sync.add(stream, msg, stamp)
+            if self._cache_info:
+                # The info stream mirrors the image stamps, so only the images are matched;
+                # the worker picks the info (see _resolve_infos).
+                self.sync.add(f'{side}_info', None, stamp)
+        elif self._cache_info:
+            with self._lock:
+                cache = self._infos[side]
+                cache.pop(stamp, None)
+                cache[stamp] = msg
+                while len(cache) > 16:
+                    cache.popitem(last=False)
+        else:
+            self.sync.add(stream, msg, stamp)
+
+    @property
+    def has_camera_info(self) -> bool:
+        """cache_camera_info: True once both sides' camera_info has been received."""
+        with self._lock:
+            return all(self._infos.values())
+
+    def _resolve_infos(self, found: StereoSet) -> StereoSet:
+        """cache_camera_info: the info with the image's stamp if received, else the newest."""
+        if not self._cache_info:
+            return found
+        picked = []
+        with self._lock:
+            for side, image in (('left', found.left_image), ('right', found.right_image)):
+                cache = self._infos[side]
+                info = cache.get(stamp_ns(image))
+                if info is None and cache:
+                    info = next(reversed(cache.values()))
+                picked.append(info)
+        return found._replace(left_info=picked[0], right_info=picked[1])
+
+    # -- processing (worker thread) ---------------------------------------------------------
+
+    def _process(self, found: StereoSet) -> None:
+        wanted = self.wanted_outputs()
+        if not wanted:
+            self.stats.inc('no_subscriber')
+            return
+        self._apply_engine_changes()
+        found = self._resolve_infos(found)
+        with self._lock:
+            v = dict(self._values)
+        try:
+            left, right = self._decode(found)
+            geometry = self._geometry(found, left.shape[:2])
+        except BadInput as err:
+            self._count_bad(err.reason, str(err))
+            return
+        try:
+            result = infer_with_oom_retry(self.backend, left, right, self._on_oom_retry)
+        except oom_error_types() as err:
+            self._count_engine('out_of_memory', f'CUDA out of memory at patch_batch 1: {err}')
+            return
+        except Exception as err:  # noqa: BLE001  (an engine failure must not stop the node)
+            self._count_engine('exception', f'engine failed: {type(err).__name__}: {err}')
+            return
+        disparity, occlusion = self._checked_result(result, left.shape[:2])
+        if disparity is None:
+            return
+        header = make_header(found.left_image.header, frame_id=self._frame_id(found))
+        occluded = occlusion > v['occlusion_threshold']
+        self._publish(wanted, v, found, left, geometry, header, disparity, occlusion, occluded)
+        with self._lock:
+            arrivals = [self._arrivals.pop((side, found.stamp_ns if side == 'left' else
+                                            stamp_ns(found.right_image)), None)
+                        for side in ('left', 'right')]
+        arrived = max((a for a in arrivals if a is not None), default=None)
+        latency = 0.0 if arrived is None else time.monotonic() - arrived
+        age = (self.get_clock().now().nanoseconds - found.stamp_ns) * 1e-9
+        self.stats.frame_done(result.timings, latency, age)
+
+    def _decode(self, found: StereoSet) -> tuple[np.ndarray, np.ndarray]:
+        li, ri = found.left_image, found.right_image
+        if li.encoding != ri.encoding:
+            raise BadInput('encoding_mismatch', f'left and right encodings differ: left '
+                           f'{li.encoding!r}, right {ri.encoding!r}')
+        if (li.height, li.width) != (ri.height, ri.width):
+            raise BadInput('size_mismatch', f'left and right images differ in size: left '
+                           f'{li.width}x{li.height}, right {ri.width}x{ri.height}')
+        if li.height < 2 or li.width < 2:
+            raise BadInput('size_mismatch', f'image too small: {li.width}x{li.height}')
+        images = []
+        for side, msg in (('left', li), ('right', ri)):
+            try:
+                img = image_to_rgb(msg)
+            except InputError as err:
+                reason = 'encoding' if 'encoding' in str(err).split(':')[0] else 'malformed'
+                raise BadInput(reason, f'{side} image: {err}') from err
+            if img.dtype.kind == 'f' and not np.isfinite(img).all():
+                bad = int(np.count_nonzero(~np.isfinite(img)))
+                raise BadInput('non_finite', f'{side} image ({msg.encoding}): {bad} NaN/inf '
+                               f'pixels')
+            images.append(img)
+        return images[0], images[1]
+
+    def _geometry(self, found: StereoSet, shape: tuple[int, int]) -> StereoGeometry | None:
+        """The pair's geometry; None (counted, warned) when a camera_info is missing."""
+        if found.left_info is None or found.right_info is None:
+            missing = [s for s, i in (('left', found.left_info), ('right', found.right_info))
+                       if i is None]
+            self.stats.inc('camera_info_missing')
+            self._warn('camera_info_missing', f'no camera_info received on '
+                       f'{" and ".join(missing)}: publishing disparity and occlusion only '
+                       f'(f = t = 0), no depth and no point cloud')
+            return None
+        try:
+            geometry = StereoGeometry.from_camera_info(found.left_info, found.right_info)
+        except InputError as err:
+            raise BadInput('camera_info_invalid', f'camera_info: {err}') from err
+        try:
+            geometry.check_image_size(*shape)
+        except InputError as err:
+            raise BadInput('camera_info_size', str(err)) from err
+        return geometry
+
+    def _checked_result(self, result: StereoResult, shape: tuple[int, int]
+                        ) -> tuple[np.ndarray | None, np.ndarray]:
+        disp = np.asarray(result.disparity, dtype=np.float32)
+        occ = np.asarray(result.occlusion, dtype=np.float32)
+        if disp.shape != shape or occ.shape != shape:
+            self._count_engine('bad_shape', f'engine returned disparity {disp.shape} / '
+                               f'occlusion {occ.shape} for a {shape} pair')
+            return None, occ
+        finite = np.isfinite(disp)
+        if not finite.all():
+            # Published as invalid (0 in the DisparityImage, NaN in depth and cloud).
+            self._count_engine('non_finite_output', f'engine returned '
+                               f'{int(np.count_nonzero(~finite))} NaN/inf disparities; '
+                               f'published as invalid')
+            disp = np.where(finite, disp, np.float32(np.nan))
+            if not finite.any():
+                return None, occ
+        occ = np.nan_to_num(occ, nan=1.0, posinf=1.0, neginf=0.0)
+        return disp, occ
+
+    def _frame_id(self, found: StereoSet) -> str:
+        info = found.left_info
+        frame = info.header.frame_id if info is not None else ''
+        return frame or found.left_image.header.frame_id
+
+    def _publish(self, wanted: set[str], v: Mapping[str, Any], found: StereoSet,
+                 left: np.ndarray, geometry: StereoGeometry | None, header: Header,
+                 disparity: np.ndarray, occlusion: np.ndarray, occluded: np.ndarray) -> None:
+        if 'disparity' in wanted:
+            self.pubs['disparity'].publish(
+                self._disparity_msg(disparity, geometry, header, v['max_disparity']))
+        if 'occlusion' in wanted:
+            mask = np.where(occluded, np.uint8(255), np.uint8(0))
+            self.pubs['occlusion'].publish(numpy_to_image(mask, 'mono8', header=header))
+        if 'occlusion_probability' in wanted:
+            self.pubs['occlusion_probability'].publish(
+                numpy_to_image(occlusion, '32FC1', header=header))
+        if geometry is None:
+            return
+        if 'depth' in wanted:
+            depth = geometry.depth_from_disparity(disparity)
+            self.pubs['depth'].publish(make_depth_image(depth, header))
+        if 'depth_info' in wanted:
+            self.pubs['depth_info'].publish(_info_with_header(found.left_info, header))
+        if 'points2' in wanted:
+            mask = ~occluded if v['point_cloud_drop_occluded'] else None
+            colour = left if v['use_color'] else None
+            max_depth = v['max_depth'] if v['max_depth'] > 0 else math.inf
+            cloud = make_point_cloud(
+                disparity, geometry, header, colour=colour,
+                organized=v['point_cloud_organized'],
+                padded=not v['avoid_point_cloud_padding'], stride=v['point_cloud_stride'],
+                min_depth=v['min_depth'], max_depth=max_depth, mask=mask)
+            self.pubs['points2'].publish(cloud)
+
+    @staticmethod
+    def _disparity_msg(disparity: np.ndarray, geometry: StereoGeometry | None,
+                       header: Header, max_disparity: float) -> DisparityImage:
+        if geometry is not None:
+            return make_disparity_image(disparity, geometry, header, min_disparity=0.0,
+                                        max_disparity=float(max_disparity))
+        # No calibration: offset 0, f = t = 0 (unknown), values are raw disparities.
+        h, w = disparity.shape
+        unknown = StereoGeometry(fx=1.0, fy=1.0, cx=0.0, cy=0.0, cx_right=0.0, baseline=1.0,
+                                 width=w, height=h)
+        msg = make_disparity_image(disparity, unknown, header, min_disparity=0.0,
+                                   max_disparity=float(max_disparity))
+        msg.f = 0.0
+        msg.t = 0.0
+        return msg
+
+    # -- faults -----------------------------------------------------------------------------
+
+    def _warn(self, reason: str, message: str) -> None:
+        """Log at most one warning per reason per WARN_PERIOD_S (with the count since)."""
+        now = time.monotonic()
+        with self._lock:
+            self.warnings.append((reason, message))
+            last, suppressed = self._warned.get(reason, (-math.inf, 0))
+            if now - last < WARN_PERIOD_S:
+                self._warned[reason] = (last, suppressed + 1)
+                return
+            self._warned[reason] = (now, 0)
+        extra = f' ({suppressed} more since the last warning)' if suppressed else ''
+        self.get_logger().warning(f'{message}{extra}')
+
+    def _count_bad(self, reason: str, message: str) -> None:
+        self.stats.bad_input(reason)
+        self._warn(reason, f'dropped a stereo set ({reason}): {message}')
+
+    def _count_engine(self, reason: str, message: str) -> None:
+        self.stats.engine_failure(reason)
+        self._warn(f'engine_{reason}', message)
+
+    def _on_oom_retry(self, old: int, new: int) -> None:
+        self.stats.inc('oom_retries')
+        self._warn('out_of_memory', f'CUDA out of memory at patch_batch {old}; retrying with '
+                   f'patch_batch {new}')
+
+    def _on_worker_error(self, found: StereoSet, err: BaseException) -> None:
+        self._count_engine('exception', f'processing failed: {type(err).__name__}: {err}')
+
+    # -- diagnostics ------------------------------------------------------------------------
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The node's DiagnosticStatus now (also published at 1 Hz on /diagnostics)."""
+        snap = self.stats.snapshot()
+        sync = self.sync.stats
+        config = getattr(self.backend, 'config', None)
+        values: dict[str, Any] = {
+            'backend': self.backend_name,
+            'device': self.device,
+            'backend fallback': self.fallback_reason or 'none',
+            'input rate (Hz)': snap['input_rate_hz'],
+            'output rate (Hz)': snap['output_rate_hz'],
+        }
+        for key, ms in sorted(snap['timings_ms'].items()):
+            values[f'inference {key} (ms)'] = ms
+        latency = self.stats.latency_summary()
+        values.update({
+            'latency (ms)': snap['latency_ms'] if snap['latency_ms'] is not None else 0.0,
+            'latency mean (ms)': latency['mean'],
+            'latency max (ms)': latency['max'],
+            'stamp age (ms)': snap['stamp_age_ms'] or 0.0,
+            'images received': snap['images_received'],
+            'camera_infos received': snap['infos_received'],
+            'sets matched': sync['matched'],
+            'sets processed': snap['processed'],
+            'dropped sets': sync['replaced'],
+            'sync failures': sync['unmatched'] + sync['dropped'],
+            'bad input': snap['bad_input'],
+            'engine failures': snap['engine_failures'],
+            'oom retries': snap['oom_retries'],
+            'camera_info missing': snap['camera_info_missing'],
+            'subscribed': self.subscribed,
+        })
+        for reason, count in sorted(snap['bad_input_reasons'].items()):
+            values[f'bad input: {reason}'] = count
+        for reason, count in sorted(snap['engine_failure_reasons'].items()):
+            values[f'engine failure: {reason}'] = count
+        if config is not None and hasattr(config, 'patch_batch'):
+            values['patch_batch (effective)'] = config.patch_batch
+        level, message = DiagnosticStatus.OK, 'ok'
+        if self.fallback_reason:
+            level, message = DiagnosticStatus.WARN, f'fallback: {self.fallback_reason}'
+        elif snap['engine_failures'] or snap['bad_input']:
+            level = DiagnosticStatus.WARN
+            message = (f'{snap["bad_input"]} bad input set(s), {snap["engine_failures"]} '
+                       f'engine failure(s)')
+        if not self.worker.alive:
+            level, message = DiagnosticStatus.ERROR, 'inference worker stopped'
+        return make_status(f'{self.get_fully_qualified_name()}: stereo', self.device, level,
+                           message, values)
+
+    def _on_diagnostics_timer(self) -> None:
+        self._update_subscriptions()  # a safety net for missed matched events
+        if not self._cache_info:
+            self._check_info_flow()
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [self.diagnostic_status()]
+        self.diagnostics_pub.publish(array)
+
+    def _check_info_flow(self) -> None:
+        sync = self.sync.stats
+        if sync['received'] and not sync['matched'] and sync['queued']:
+            self._warn('no_match', f'no stereo set matched yet ({sync["received"]} messages, '
+                       f'{sync["unmatched"]} unmatched): are both camera_info topics '
+                       f'published with the image stamps? (cache_camera_info:=true runs '
+                       f'without camera_info)')
+
+    # -- shutdown ---------------------------------------------------------------------------
+
+    def destroy_node(self) -> None:
+        """Stop and join the worker, then destroy the node."""
+        if not self.worker.stop(timeout=30.0):
+            self.get_logger().error('inference worker did not stop within 30 s')
+        super().destroy_node()
+
+
+def _info_with_header(info: CameraInfo, header: Header) -> CameraInfo:
+    out = CameraInfo()
+    out.header = make_header(header)
+    out.height, out.width = info.height, info.width
+    out.distortion_model = info.distortion_model
+    out.d, out.k, out.r, out.p = info.d, info.k, info.r, info.p
+    out.binning_x, out.binning_y = info.binning_x, info.binning_y
+    out.roi = info.roi
+    return out

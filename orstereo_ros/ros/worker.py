@@ -1,0 +1,113 @@
+"""The inference thread: takes the newest matched set from the synchronizer's latest-wins
+hand-off slot (a set replaced before it was taken is a counted drop), processes it, survives
+every exception, and stops cleanly."""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from orstereo_ros.engine.result import StereoBackend, StereoResult
+from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer
+
+__all__ = ['InferenceWorker', 'infer_with_oom_retry', 'oom_error_types']
+
+
+def oom_error_types() -> tuple[type[BaseException], ...]:
+    """torch's CUDA out-of-memory error class, if torch is imported (else nothing to catch:
+    a backend that never imported torch cannot raise it)."""
+    torch = sys.modules.get('torch')
+    if torch is None:
+        return ()
+    cls = getattr(getattr(torch, 'cuda', None), 'OutOfMemoryError', None) \
+        or getattr(torch, 'OutOfMemoryError', None)
+    return (cls,) if cls is not None else ()
+
+
+def _free_cuda_cache() -> None:
+    torch = sys.modules.get('torch')
+    if torch is not None and torch.cuda.is_available():
+        torch.cuda.empty_cache()
+
+
+def infer_with_oom_retry(backend: StereoBackend, left: np.ndarray, right: np.ndarray,
+                         on_retry: Callable[[int, int], None] | None = None) -> StereoResult:
+    """backend.infer, retried after CUDA out-of-memory with half the patch_batch each time.
+
+    A backend without a configurable `patch_batch`, or one already at 1, re-raises.
+    `on_retry(old_batch, new_batch)` is called before each retry.
+    """
+    oom = oom_error_types()
+    while True:
+        try:
+            return backend.infer(left, right)
+        except oom:
+            config = getattr(backend, 'config', None)
+            batch = getattr(config, 'patch_batch', None)
+            if batch is None or batch <= 1 or not hasattr(backend, 'configure'):
+                raise
+            new = max(1, batch // 2)
+            _free_cuda_cache()
+            backend.configure(patch_batch=new)
+            if on_retry is not None:
+                on_retry(batch, new)
+
+
+class InferenceWorker:
+    """A thread that runs `process(set)` on the newest set of `sync`.
+
+    Args:
+        sync: the synchronizer whose take() is the latest-wins slot of one.
+        process: called with each set taken; runs in this thread.
+        on_error: called with (set, exception) for anything `process` raises; the worker then
+            goes on with the next set.
+        poll: seconds take() waits before re-checking the stop flag.
+    """
+
+    def __init__(self, sync: StereoSynchronizer, process: Callable[[StereoSet], Any],
+                 on_error: Callable[[StereoSet, BaseException], Any],
+                 name: str = 'orstereo_worker', poll: float = 0.2) -> None:
+        self._sync = sync
+        self._process = process
+        self._on_error = on_error
+        self._poll = poll
+        self._stop = threading.Event()
+        self._busy = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    @property
+    def busy(self) -> bool:
+        """True while a set is being processed."""
+        return self._busy.is_set()
+
+    def stop(self, timeout: float = 10.0) -> bool:
+        """Ask the thread to stop after the current set and join it; True if it ended."""
+        self._stop.set()
+        self._sync.close()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            found = self._sync.take(timeout=self._poll)
+            if found is None or self._stop.is_set():
+                continue
+            self._busy.set()
+            try:
+                self._process(found)
+            except Exception as err:  # noqa: BLE001  (the worker must survive any failure)
+                self._on_error(found, err)
+            finally:
+                self._busy.clear()
