@@ -84,6 +84,7 @@ class StereoNode(Node):
         self.stats = NodeStats()
         self.warnings: collections.deque[tuple[str, str]] = collections.deque(maxlen=50)
         self._warned: dict[str, tuple[float, int]] = {}
+        self.warnings_logged: collections.Counter[str] = collections.Counter()
         self._pending_engine: dict[str, Any] = {}
         self.fallback_reason = ''
         self.backend = backend if backend is not None else self._build_backend()
@@ -465,6 +466,7 @@ class StereoNode(Node):
                 self._warned[reason] = (last, suppressed + 1)
                 return
             self._warned[reason] = (now, 0)
+            self.warnings_logged[reason] += 1
         extra = f' ({suppressed} more since the last warning)' if suppressed else ''
         self.get_logger().warning(f'{message}{extra}')
 
