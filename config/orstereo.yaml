@@ -1,22 +1,40 @@
-# Default parameters of the orstereo_ros stereo_node (first version; the node's declarations
-# are authoritative and may add more). `/**` matches the node in any namespace.
+# Default parameters of the orstereo_ros stereo_node: exactly the declarations in
+# orstereo_ros/ros/params.py (test/node/test_params.py checks that they agree).
+# `/**` matches the node under any name and namespace. [live] = may be changed at runtime
+# (`ros2 param set`), taking effect at the next frame; the others are read at start-up.
 /**:
   ros__parameters:
-    # matcher: 'orstereo' (learned, two-phase), 'orstereo_phase1' or 'sgbm' (classical fallback)
-    backend: orstereo
+    # matcher
+    backend: orstereo        # orstereo | orstereo_phase1 | sgbm; orstereo without weights -> sgbm
     weights: ''              # '' = the weights shipped in share/orstereo_ros/weights
-    device: auto             # auto | cpu | cuda
+    device: auto             # auto | cpu | cuda | cuda:N
+    precision: fp32          # fp32 | fp16 | bf16 (CUDA only; CPU runs fp32)
+    # engine [live]
+    phase1_width: 1024       # px, multiple of 32; narrower inputs run phase 1 only
+    patch_size: 512          # px, multiple of 32
+    patch_overlap: 32        # px, <= patch_size / 2
+    rru_iterations: [10, 10] # [phase 1, phase 2]
+    patch_batch: 4           # phase-2 patches per forward; halved on CUDA out-of-memory
+    initializer: network     # network | sgbm
     max_disparity: 256       # px at full resolution (sgbm rounds up to a multiple of 16)
-    # synchronizer (stereo_image_proc names)
+    # outputs [live]
+    occlusion_threshold: 0.5             # occlusion mask = probability > threshold
+    publish_occlusion_probability: false # also publish occlusion_probability (32FC1)
+    publish_point_cloud: true
+    point_cloud_stride: 1                # decimation in both directions
+    point_cloud_organized: true          # false: valid points only (height 1)
+    avoid_point_cloud_padding: false     # true: 16/12 B per point instead of 32/16
+    use_color: true
+    min_depth: 0.0                       # m
+    max_depth: 0.0                       # m; 0 = no limit
+    point_cloud_drop_occluded: true      # leave occluded pixels out of the cloud
+    # behaviour [live]
+    always_process: false    # true: process without subscribers (bag runs); false: lazy
+    # synchronizer (stereo_image_proc names) and camera_info
     queue_size: 5
     approximate_sync: false
-    approximate_sync_tolerance_seconds: 0.0
-    # outputs
-    publish_point_cloud: true
-    avoid_point_cloud_padding: false   # true: 16/12 B per point instead of 32/16
-    use_color: true
-    point_cloud_stride: 1              # decimation in both directions
-    point_cloud_organized: true        # false: valid points only (height 1)
-    min_depth: 0.0                     # m
-    max_depth: 0.0                     # m; 0 = no limit
-    occlusion_threshold: 0.5           # drop cloud points whose occlusion probability exceeds it
+    approximate_sync_tolerance_seconds: 0.0   # 0 = unbounded
+    cache_camera_info: true  # true: sync the images, use the latest camera_info (works
+                             # without camera_info); false: sync all four topics by stamp
+    # QoS: subscriptions are SensorDataQoS, publishers reliable depth 1; override per topic:
+    # qos_overrides./stereo/left/image_rect.subscription.reliability: reliable

@@ -22,7 +22,13 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
@@ -56,6 +62,21 @@ INPUTS = (('left_image', 'left/image_rect', Image), ('right_image', 'right/image
           ('right_info', 'right/camera_info', CameraInfo))
 WARN_PERIOD_S = 5.0  # throttle: one warning per reason per period (with the count since)
 DIAGNOSTICS_PERIOD_S = 1.0
+
+
+def subscription_qos() -> QoSProfile:
+    """SensorDataQoS (best effort, keep last 5, volatile), REP 2003. A new object per entity:
+    rclpy applies qos_overrides parameters to the profile it is given, in place."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos_profile_sensor_data.depth,
+                      reliability=qos_profile_sensor_data.reliability,
+                      durability=qos_profile_sensor_data.durability)
+
+
+def publisher_qos() -> QoSProfile:
+    """Reliable, keep last 1, volatile (stereo_image_proc's publishers); a new object."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
 
 
 class BadInput(InputError):
@@ -100,11 +121,10 @@ class StereoNode(Node):
             collections.OrderedDict()
         self._cloud_published = 0.0
 
-        pub_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self.pubs = {}
         for key, (topic, msg_type) in OUTPUTS.items():
             self.pubs[key] = self.create_publisher(
-                msg_type, topic, pub_qos, event_callbacks=self._matched_callbacks(),
+                msg_type, topic, publisher_qos(), event_callbacks=self._matched_callbacks(),
                 qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._subs: list[Any] = []
@@ -178,7 +198,7 @@ class StereoNode(Node):
                 for stream, topic, msg_type in INPUTS:
                     self._subs.append(self.create_subscription(
                         msg_type, topic, lambda msg, s=stream: self._on_input(s, msg),
-                        qos_profile_sensor_data,
+                        subscription_qos(),
                         qos_overriding_options=QoSOverridingOptions.with_default_policies()))
             elif not want and self._subs:
                 for sub in self._subs:

@@ -19,6 +19,8 @@ from rcl_interfaces.msg import (
 )
 from rclpy.node import Node
 
+from orstereo_ros.errors import ConfigError
+
 __all__ = ['BACKEND_CHOICES', 'DEVICE_CHOICES', 'ENGINE_PARAMS', 'PARAMS', 'SPECS', 'ParamSpec',
            'check_change', 'check_engine_config', 'declare_parameters', 'engine_changes',
            'iterations', 'plain_value']
@@ -147,12 +149,21 @@ ENGINE_PARAMS = ('phase1_width', 'patch_size', 'patch_overlap', 'rru_iterations'
 def declare_parameters(node: Node, overrides: Mapping[str, Any] | None = None
                        ) -> dict[str, Any]:
     """Declare every PARAMS entry on `node` (ros-args and YAML values win over the defaults;
-    `overrides` are defaults for tests) and return {name: value}."""
+    `overrides` are defaults for tests) and return {name: value}.
+
+    Raises:
+        ConfigError: a start-up value fails check_change (rclpy itself rejects values outside
+            a descriptor range).
+    """
     values = {}
     for spec in PARAMS:
         default = (overrides or {}).get(spec.name, spec.default)
         param = node.declare_parameter(spec.name, default, spec.descriptor())
         values[spec.name] = plain_value(param.value)
+    for name, value in values.items():
+        reason = check_change(name, value, values)
+        if reason is not None and name != 'backend':  # an unknown backend falls back
+            raise ConfigError(f'parameter {reason}')
     return values
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -106,14 +106,22 @@ def wait_until(pred: Callable[[], bool], timeout: float = 10.0, what: str = 'con
         time.sleep(0.01)
 
 
+def fresh_namespace() -> str:
+    """A namespace no other node of this process uses."""
+    return f'/t{next(_namespaces)}'
+
+
 class RosHarness:
-    """One context and a spinning MultiThreadedExecutor; a peer node per namespace."""
+    """One context and an executor spinning in a thread; a peer node per namespace."""
 
     def __init__(self, domain_id: int) -> None:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        # Single-threaded, as rclpy.spin in stereo_node.main: the node's callbacks are short
+        # (the engine runs in its worker thread).
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.spin_errors: list[str] = []
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._nodes: list[Node] = []
         self._thread.start()
@@ -122,15 +130,18 @@ class RosHarness:
         while self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001  (shutdown races)
+            except Exception as err:  # noqa: BLE001
+                # rclpy race: a node destroyed from the test thread while this thread builds
+                # its wait set ("destruction was requested"); the next spin_once goes on.
                 if not self.context.ok():
                     return
-                raise
+                self.spin_errors.append(repr(err))
 
-    def start(self, engine: Any = None, **params: Any) -> tuple[StereoNode, Peer]:
+    def start(self, engine: Any = None, ns: str | None = None, **params: Any
+              ) -> tuple[StereoNode, Peer]:
         """A StereoNode (parameters as overrides; `engine` an injected backend) and a peer,
-        in a fresh namespace."""
-        ns = f'/t{next(_namespaces)}'
+        in a fresh namespace (or `ns`)."""
+        ns = ns or fresh_namespace()
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         node = StereoNode(backend=engine, namespace=ns, context=self.context,
                           parameter_overrides=overrides)
