@@ -70,15 +70,19 @@ def pair_messages(pair: SyntheticPair, encoding: str = 'rgb8', info: bool = True
 
 
 class Collector:
-    """Messages received on one topic, with a condition to wait on."""
+    """Messages received on one topic (the last `keep`, all when None), with a condition to
+    wait on."""
 
-    def __init__(self) -> None:
+    def __init__(self, keep: int | None = None) -> None:
         self.msgs: list[Any] = []
+        self.keep = keep
         self._cond = threading.Condition()
 
     def __call__(self, msg: Any) -> None:
         with self._cond:
             self.msgs.append(msg)
+            if self.keep is not None and len(self.msgs) > self.keep:
+                del self.msgs[:-self.keep]
             self._cond.notify_all()
 
     def wait(self, count: int = 1, timeout: float = 10.0,
