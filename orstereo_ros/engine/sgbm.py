@@ -57,9 +57,11 @@ class SgbmBackend:
     def __init__(self, config: SgbmConfig | None = None) -> None:
         self.config = config or SgbmConfig()
 
-    def _matcher(self) -> cv2.StereoSGBM:
+    def _matcher(self, width: int) -> cv2.StereoSGBM:
         c = self.config
         num = int(np.ceil(c.max_disparity / 16.0)) * 16
+        # OpenCV fails (a cv2.error) unless numDisparities < the image width.
+        num = min(num, max(16, (width - 1) // 16 * 16))
         return cv2.StereoSGBM_create(
             minDisparity=0, numDisparities=num, blockSize=c.block_size,
             P1=8 * c.block_size ** 2, P2=32 * c.block_size ** 2, disp12MaxDiff=-1,
@@ -71,7 +73,7 @@ class SgbmBackend:
         check_pair(left, right)
         t0 = time.perf_counter()
         gl, gr = to_gray_u8(left), to_gray_u8(right)
-        matcher = self._matcher()
+        matcher = self._matcher(gl.shape[1])
         disp_l = matcher.compute(gl, gr).astype(np.float32) / 16.0
         # Right-view disparity: match the mirrored pair, then mirror back.
         disp_r = matcher.compute(gr[:, ::-1].copy(), gl[:, ::-1].copy())[:, ::-1]
