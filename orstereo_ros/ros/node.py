@@ -508,6 +508,15 @@ class StereoNode(Node):
 
     # -- diagnostics ------------------------------------------------------------------------
 
+    @property
+    def sync_failures(self) -> int:
+        """Input messages discarded without a partner (queue overflow, no match within the
+        tolerance, out of order). With cache_camera_info the synchronizer also holds a mirror
+        entry per image for its camera_info, which fails with it: counted once."""
+        sync = self.sync.stats
+        failed = sync['unmatched'] + sync['dropped']
+        return failed // 2 if self._cache_info else failed
+
     def diagnostic_status(self) -> DiagnosticStatus:
         """The node's DiagnosticStatus now (also published at 1 Hz on /diagnostics)."""
         snap = self.stats.snapshot()
@@ -533,7 +542,7 @@ class StereoNode(Node):
             'sets matched': sync['matched'],
             'sets processed': snap['processed'],
             'dropped sets': sync['replaced'],
-            'sync failures': sync['unmatched'] + sync['dropped'],
+            'sync failures': self.sync_failures,
             'bad input': snap['bad_input'],
             'engine failures': snap['engine_failures'],
             'oom retries': snap['oom_retries'],

@@ -155,6 +155,13 @@ class RosHarness:
             self._nodes.append(n)
         return node, peer
 
+    def peer(self, ns: str) -> Peer:
+        """A peer alone (for a node running in another process)."""
+        peer = Peer(ns, self.context)
+        self.executor.add_node(peer)
+        self._nodes.append(peer)
+        return peer
+
     def stop(self, *nodes: Node) -> None:
         for n in nodes:
             self.executor.remove_node(n)

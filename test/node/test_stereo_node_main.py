@@ -1,0 +1,108 @@
+"""`python -m orstereo_ros.stereo_node` as users run it: default parameters (orstereo without
+shipped weights falls back to sgbm), output over DDS, clean exit on SIGINT and SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from orstereo_ros.engine.engine import default_weights_path
+from test.node.harness import fresh_namespace, output_for, pair_messages, rendered, wait_until
+
+ROS_DOMAIN_ID = 51
+REPO = Path(__file__).resolve().parents[2]
+
+
+class NodeProcess:
+    """The node in a subprocess, its stderr (rclpy's log) collected line by line."""
+
+    def __init__(self, ns: str, *ros_args: str) -> None:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(ROS_DOMAIN_ID),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
+                   RCUTILS_LOGGING_BUFFERED_STREAM='0')
+        env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
+        self.proc = subprocess.Popen(
+            [sys.executable, '-m', 'orstereo_ros.stereo_node', '--ros-args', '-r',
+             f'__ns:={ns}', *ros_args], cwd=REPO, env=env, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+
+    @property
+    def log(self) -> str:
+        return '\n'.join(self.lines)
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        wait_until(lambda: 'stereo_node ready' in self.log or self.proc.poll() is not None,
+                   timeout, 'stereo_node ready')
+        assert self.proc.poll() is None, self.log
+
+    def stop(self, sig: int, timeout: float = 20.0) -> int:
+        t0 = time.monotonic()
+        self.proc.send_signal(sig)
+        try:
+            rc = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise
+        self._reader.join(5.0)
+        self.stop_s = time.monotonic() - t0
+        return rc
+
+
+@pytest.mark.skipif(default_weights_path().is_file(),
+                    reason='shipped weights present: the fallback path is not taken')
+def test_default_node_falls_back_to_sgbm_publishes_and_exits_cleanly_on_sigint(ros):
+    ns = fresh_namespace()
+    node = NodeProcess(ns)
+    peer = ros.peer(ns)
+    try:
+        node.wait_ready()
+        assert 'using sgbm' in node.log and 'weights file not found' in node.log
+        assert 'backend sgbm on cpu (OpenCV), lazy' in node.log
+        peer.listen('disparity')
+        wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
+                   20.0, 'lazy node subscribed')
+        msgs = pair_messages(rendered(6, 96, 128))
+        # The other process may match the peer's writers a little after the peer matched its
+        # readers (discovery is per side): send until a set comes back.
+        for _ in range(20):
+            stamp = peer.send(msgs)
+            try:
+                msg = output_for(peer, 'disparity', stamp, timeout=1.0)
+                break
+            except TimeoutError:
+                continue
+        else:
+            raise AssertionError(f'no disparity from the node process\n{node.log}')
+        assert msg.image.width == 128
+    finally:
+        rc = node.stop(signal.SIGINT)
+        ros.stop(peer)
+    assert rc == 0, node.log
+    assert 'Traceback' not in node.log
+    assert node.stop_s < 10.0
+
+
+def test_node_exits_cleanly_on_sigterm_while_processing(ros):
+    ns = fresh_namespace()
+    node = NodeProcess(ns, '-p', 'backend:=sgbm', '-p', 'always_process:=true')
+    try:
+        node.wait_ready()
+        assert 'backend sgbm on cpu (OpenCV), always processing' in node.log
+    finally:
+        rc = node.stop(signal.SIGTERM)
+    assert rc == 0, node.log
+    assert 'Traceback' not in node.log
