@@ -106,3 +106,16 @@ def test_node_exits_cleanly_on_sigterm_while_processing(ros):
         rc = node.stop(signal.SIGTERM)
     assert rc == 0, node.log
     assert 'Traceback' not in node.log
+
+
+def test_invalid_start_up_parameter_exits_1_with_the_reason():
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ROS_DOMAIN_ID),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    result = subprocess.run(
+        [sys.executable, '-m', 'orstereo_ros.stereo_node', '--ros-args', '-p', 'device:=gpu',
+         '-p', 'backend:=sgbm'], cwd=REPO, env=env, capture_output=True, text=True,
+        timeout=60, check=False)
+    assert result.returncode == 1
+    assert "invalid configuration: parameter device: expected auto, cpu, cuda or cuda:N, " \
+        "got 'gpu'" in result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr
