@@ -11,10 +11,8 @@ import threading
 import time
 from pathlib import Path
 
-import pytest
-
 from orstereo_ros.engine.engine import default_weights_path
-from test.node.harness import fresh_namespace, output_for, pair_messages, rendered, wait_until
+from test.node.harness import fresh_namespace, pair_messages, rendered, wait_until
 
 ROS_DOMAIN_ID = 51
 REPO = Path(__file__).resolve().parents[2]
@@ -62,16 +60,18 @@ class NodeProcess:
         return rc
 
 
-@pytest.mark.skipif(default_weights_path().is_file(),
-                    reason='shipped weights present: the fallback path is not taken')
-def test_default_node_falls_back_to_sgbm_publishes_and_exits_cleanly_on_sigint(ros):
+def test_default_node_publishes_and_exits_cleanly_on_sigint(ros):
+    """Default parameters: orstereo with the shipped weights, or sgbm while they are missing."""
     ns = fresh_namespace()
-    node = NodeProcess(ns)
+    node = NodeProcess(ns, '-p', 'device:=cpu')
     peer = ros.peer(ns)
     try:
         node.wait_ready()
-        assert 'using sgbm' in node.log and 'weights file not found' in node.log
-        assert 'backend sgbm on cpu (OpenCV), lazy' in node.log
+        if default_weights_path().is_file():
+            assert 'backend orstereo on cpu, lazy' in node.log
+        else:
+            assert 'weights file not found' in node.log and 'using sgbm' in node.log
+            assert 'backend sgbm on cpu (OpenCV), lazy' in node.log
         peer.listen('disparity')
         wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
                    20.0, 'lazy node subscribed')
@@ -79,9 +79,9 @@ def test_default_node_falls_back_to_sgbm_publishes_and_exits_cleanly_on_sigint(r
         # The other process may match the peer's writers a little after the peer matched its
         # readers (discovery is per side): send until a set comes back.
         for _ in range(20):
-            stamp = peer.send(msgs)
+            peer.send(msgs)
             try:
-                msg = output_for(peer, 'disparity', stamp, timeout=1.0)
+                msg = peer.outputs['disparity'].wait(1, timeout=5.0)[0]
                 break
             except TimeoutError:
                 continue
@@ -119,3 +119,39 @@ def test_invalid_start_up_parameter_exits_1_with_the_reason():
     assert "invalid configuration: parameter device: expected auto, cpu, cuda or cuda:N, " \
         "got 'gpu'" in result.stdout + result.stderr
     assert 'Traceback' not in result.stderr
+
+
+def test_node_loads_a_checkpoint_given_as_weights_and_runs_orstereo(ros, tmp_path):
+    import torch
+
+    from orstereo_ros.model.checkpoint import save_checkpoint
+    from orstereo_ros.model.orstereo import build_model
+
+    torch.manual_seed(0)
+    weights = tmp_path / 'random_small.safetensors'
+    save_checkpoint(weights, build_model('small'))
+    ns = fresh_namespace()
+    node = NodeProcess(ns, '-p', f'weights:={weights}', '-p', 'device:=cpu',
+                       '-p', 'rru_iterations:=[1, 1]', '-p', 'max_disparity:=64')
+    peer = ros.peer(ns)
+    try:
+        node.wait_ready()
+        assert 'backend orstereo on cpu, lazy' in node.log
+        peer.listen('disparity')
+        wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
+                   20.0, 'lazy node subscribed')
+        msgs = pair_messages(rendered(6, 96, 128))
+        for _ in range(10):
+            peer.send(msgs)
+            try:
+                msg = peer.outputs['disparity'].wait(1, timeout=10.0)[0]
+                break
+            except TimeoutError:
+                continue
+        else:
+            raise AssertionError(f'no disparity from the node process\n{node.log}')
+        assert (msg.image.height, msg.image.width, msg.max_disparity) == (96, 128, 64.0)
+    finally:
+        rc = node.stop(signal.SIGINT)
+        ros.stop(peer)
+    assert rc == 0, node.log
