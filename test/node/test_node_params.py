@@ -122,13 +122,13 @@ def test_engine_parameters_are_applied_between_frames(ros, pair):
     assert all(r.successful for r in results)
     assert engine.config.phase1_iterations == 1  # not yet: the next frame picks it up
     assert not _set(node, 'patch_overlap', 40).successful  # > patch_size 64 / 2
-    assert _set(node, 'patch_size', 1024).successful
+    assert _set(node, 'patch_size', 128).successful
     peer.listen('disparity')
     peer.wait_matched(node)
     output_for(peer, 'disparity', peer.send(pair_messages(pair)), timeout=60)
     cfg = engine.config
     assert (cfg.phase1_iterations, cfg.phase2_iterations, cfg.patch_batch, cfg.patch_overlap,
-            cfg.patch_size) == (2, 1, 8, 8, 1024)
+            cfg.patch_size) == (2, 1, 8, 8, 128)
     ros.stop(node, peer)
 
 
