@@ -60,13 +60,24 @@ class SgbmBackend:
     def _matcher(self, width: int) -> cv2.StereoSGBM:
         c = self.config
         num = int(np.ceil(c.max_disparity / 16.0)) * 16
-        # OpenCV fails (a cv2.error) unless numDisparities < the image width.
-        num = min(num, max(16, (width - 1) // 16 * 16))
+        # OpenCV fails (a cv2.error) unless numDisparities < the (padded) image width.
+        num = min(num, max(16, (2 * width - 1) // 16 * 16))
         return cv2.StereoSGBM_create(
             minDisparity=0, numDisparities=num, blockSize=c.block_size,
             P1=8 * c.block_size ** 2, P2=32 * c.block_size ** 2, disp12MaxDiff=-1,
             uniquenessRatio=c.uniqueness_ratio, speckleWindowSize=c.speckle_window,
             speckleRange=c.speckle_range, preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+    @staticmethod
+    def _match(matcher: cv2.StereoSGBM, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Disparity of a against b, in px. Both are padded on the left by the range first:
+        OpenCV leaves the first numDisparities columns unmatched otherwise, which would read
+        as a band of false occlusion; matches that land in the padding are out of view and
+        the left-right check marks them."""
+        pad = matcher.getNumDisparities()
+        ap = cv2.copyMakeBorder(a, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        bp = cv2.copyMakeBorder(b, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        return matcher.compute(ap, bp)[:, pad:].astype(np.float32) / 16.0
 
     def infer(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
         """See StereoBackend.infer. Occlusion is 1 where the left-right check fails."""
@@ -74,10 +85,9 @@ class SgbmBackend:
         t0 = time.perf_counter()
         gl, gr = to_gray_u8(left), to_gray_u8(right)
         matcher = self._matcher(gl.shape[1])
-        disp_l = matcher.compute(gl, gr).astype(np.float32) / 16.0
+        disp_l = self._match(matcher, gl, gr)
         # Right-view disparity: match the mirrored pair, then mirror back.
-        disp_r = matcher.compute(gr[:, ::-1].copy(), gl[:, ::-1].copy())[:, ::-1]
-        disp_r = disp_r.astype(np.float32) / 16.0
+        disp_r = self._match(matcher, gr[:, ::-1].copy(), gl[:, ::-1].copy())[:, ::-1]
         t1 = time.perf_counter()
         h, w = disp_l.shape
         valid_l = disp_l >= 0

@@ -62,6 +62,7 @@ INPUTS = (('left_image', 'left/image_rect', Image), ('right_image', 'right/image
           ('right_info', 'right/camera_info', CameraInfo))
 WARN_PERIOD_S = 5.0  # throttle: one warning per reason per period (with the count since)
 DIAGNOSTICS_PERIOD_S = 1.0
+CAMERA_INFO_WAIT_S = 0.2  # cache_camera_info: longest wait for a camera_info still in flight
 
 
 def subscription_qos() -> QoSProfile:
@@ -117,6 +118,11 @@ class StereoNode(Node):
         # cache_camera_info: recent infos per side by stamp (the newest last)
         self._infos: dict[str, collections.OrderedDict[int, CameraInfo]] = {
             'left': collections.OrderedDict(), 'right': collections.OrderedDict()}
+        # The worker may wait briefly for a camera_info that is still on its way (topics are
+        # not ordered across each other); after one timeout it stops waiting until an info
+        # with a matching stamp shows up again, so a missing info costs no latency per frame.
+        self._info_arrived = threading.Condition(self._lock)
+        self._info_wait_ok = {'left': True, 'right': True}
         self._arrivals: collections.OrderedDict[tuple[str, int], float] = \
             collections.OrderedDict()
         self._cloud_published = 0.0
@@ -296,6 +302,7 @@ class StereoNode(Node):
                 cache[stamp] = msg
                 while len(cache) > 16:
                     cache.popitem(last=False)
+                self._info_arrived.notify_all()
         else:
             self.sync.add(stream, msg, stamp)
 
@@ -310,11 +317,23 @@ class StereoNode(Node):
         if not self._cache_info:
             return found
         picked = []
+        deadline = time.monotonic() + CAMERA_INFO_WAIT_S
         with self._lock:
             for side, image in (('left', found.left_image), ('right', found.right_image)):
                 cache = self._infos[side]
-                info = cache.get(stamp_ns(image))
-                if info is None and cache:
+                stamp = stamp_ns(image)
+                # Wait while this stamp's info may still be in flight (none newer received).
+                while stamp not in cache and self._info_wait_ok[side] and \
+                        (not cache or next(reversed(cache)) < stamp):
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        self._info_wait_ok[side] = False
+                        break
+                    self._info_arrived.wait(remaining)
+                info = cache.get(stamp)
+                if info is not None:
+                    self._info_wait_ok[side] = True
+                elif cache:
                     info = next(reversed(cache.values()))
                 picked.append(info)
         return found._replace(left_info=picked[0], right_info=picked[1])
