@@ -53,9 +53,11 @@ def test_sample_bag_replayed_through_the_live_node_is_accurate(tmp_path):
         stderr=subprocess.STDOUT, text=True)
     try:
         time.sleep(2.0)
+        # The delay after the inputs are matched lets the recorder's subscriptions to every
+        # output reach the (lazy) node before the first frame, also on a loaded machine.
         replay = subprocess.run(
             [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress',
-             '--wait-for-subscribers', '30', '--delay', '1'], env=env, capture_output=True,
+             '--wait-for-subscribers', '30', '--delay', '3'], env=env, capture_output=True,
             text=True, timeout=120)
         assert replay.returncode == 0, replay.stderr
         rec_out, _ = recorder.communicate(timeout=90)
