@@ -210,6 +210,13 @@ class StereoEngine:
         cfg = self.config
         h, w = left.shape[-2:]
         warped, _ = warp_by_disparity(right, d_init)
+        if h <= cfg.patch_size and w <= cfg.patch_size:
+            # One patch holds the whole image: pad to the network's multiple, not to a patch.
+            padder = InputPadder(h, w, multiple=SIZE_MULTIPLE)
+            with self._autocast():
+                out = self.model.refine(padder.pad(left), padder.pad(warped),
+                                        padder.pad(d_init), padder.pad(o_init), iters=iters)
+            return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float())
         plan = TilePlan(h, w, cfg.patch_size, cfg.patch_overlap)
         blend_d = plan.blender(1, self.device)
         blend_o = plan.blender(1, self.device)

@@ -110,3 +110,21 @@ def test_hole_filling_takes_the_background_neighbour():
     d = np.array([[5.0, 0.0, 0.0, 9.0]], np.float32)
     valid = np.array([[True, False, False, True]])
     assert fill_holes_rowwise(d, valid).tolist() == [[5.0, 5.0, 5.0, 9.0]]
+
+
+def test_image_within_one_patch_is_refined_without_padding_to_the_patch(pair):
+    torch.manual_seed(0)
+    eng = StereoEngine(build_model('small'), EngineConfig(patch_size=512, phase1_iterations=1,
+                                                          initializer='sgbm', max_disparity=48),
+                       device='cpu')
+    calls = []
+    refine = eng.model.refine
+
+    def spy(left, *args, **kwargs):
+        calls.append(tuple(left.shape))
+        return refine(left, *args, **kwargs)
+
+    eng.model.refine = spy
+    res = eng.infer(pair.left, pair.right)
+    assert calls == [(1, 3, 96, 160)]  # 90x150 padded to multiples of 32, not to 512x512
+    assert res.disparity.shape == (90, 150) and np.isfinite(res.disparity).all()
