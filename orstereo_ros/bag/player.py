@@ -132,9 +132,21 @@ def _sleep_until(deadline: float, should_stop: Callable[[], bool]) -> None:
         time.sleep(min(0.05, max(deadline - time.monotonic(), 0.0)))
 
 
+SETTLE_S = 0.5  # after every topic is matched: let the readers' side of discovery finish
+
+
 def _wait_for_subscribers(publishers: dict[str, Any], timeout_s: float,
                           should_stop: Callable[[], bool]) -> None:
+    """Wait until every publisher has a subscriber (or timeout_s), then SETTLE_S more.
+
+    Discovery is not symmetric: a writer can see a reader before that reader has matched the
+    writer, and a best-effort reader drops samples from writers it does not know yet; without
+    the settle time the first message of each topic is often lost on a loaded machine.
+    """
+    if timeout_s <= 0:
+        return
     deadline = time.monotonic() + timeout_s
-    while (timeout_s > 0 and not should_stop() and time.monotonic() < deadline
+    while (not should_stop() and time.monotonic() < deadline
            and any(p.get_subscription_count() == 0 for p in publishers.values())):
         time.sleep(0.05)
+    _sleep_until(time.monotonic() + SETTLE_S, should_stop)

@@ -39,7 +39,7 @@ def test_evaluation_of_an_output_bag_reports_epe_against_the_sample_gt(tmp_path)
 def test_sample_bag_replayed_through_the_live_node_is_accurate(tmp_path):
     bag = tmp_path / 'sample'
     assert make_sample_bag.main([str(bag), '--synthetic', '--size', '96x64', '--frames', '3',
-                                 '--max-disparity', '16', '--seed', '3', '--rate', '2']) == 0
+                                 '--max-disparity', '16', '--seed', '3', '--rate', '1']) == 0
     out = tmp_path / 'recorded'
     env = dict(os.environ, ROS_DOMAIN_ID='71', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
