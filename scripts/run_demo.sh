@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Set up .venv/ if needed, then run the demo on the bundled Middlebury 2014 Motorcycle pair:
-# messages -> synchronizer -> SGBM -> DisparityImage + PointCloud2 -> out/demo/.
+# Set up .venv/ if needed, then run the demo: the bundled sample bag (samples/rendered_stereo)
+# replayed through the live stereo_node, its outputs recorded to out/demo/outputs (MCAP), PNG
+# previews in out/demo/previews, one summary line. Arguments go to python -m orstereo_ros.demo.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"

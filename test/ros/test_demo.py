@@ -1,22 +1,52 @@
-"""The README's demo: the real Motorcycle pair through codecs, sync, SGBM and the builders."""
+"""The README's demo: the bundled sample bag through the live stereo_node (sgbm), recorded,
+evaluated against the GT and previewed, over localhost DDS in domain 92."""
 
 from __future__ import annotations
 
-import numpy as np
+import re
 
-from orstereo_ros.demo import run
+from orstereo_ros import demo
+from orstereo_ros.bag.reader import BagReader
+
+ROS_DOMAIN_ID = 92
+FRAMES = 5  # samples/rendered_stereo
 
 
-def test_demo_writes_a_disparity_png_and_a_ply_cloud_with_a_low_epe(motorcycle_dir, tmp_path):
-    summary = run(motorcycle_dir, tmp_path)
-    assert summary.startswith('demo: Motorcycle 741x497, sgbm: EPE ')
-    epe = float(summary.split('EPE ')[1].split(' px')[0])
-    assert epe < 3.0  # SGBM on this pair: about 2.1 px over all GT pixels
-    assert (tmp_path / 'disparity.png').stat().st_size > 10_000
-    ply = (tmp_path / 'cloud.ply').read_bytes()
-    head, _, body = ply.partition(b'end_header\n')
-    count = int(head.split(b'element vertex ')[1].split(b'\n')[0])
-    assert 200_000 < count <= 741 * 497 and len(body) == count * 15
-    vertices = np.frombuffer(body, dtype=[('xyz', '<f4', 3), ('rgb', 'u1', 3)])
-    z = vertices['xyz'][:, 2]
-    assert np.isfinite(vertices['xyz']).all() and 1.0 < np.median(z) < 5.0  # ~2-3 m away
+def test_demo_replays_the_sample_through_stereo_node_and_records_every_frame(tmp_path, capsys):
+    out = tmp_path / 'demo'
+    (out / 'outputs').mkdir(parents=True)  # a previous run's outputs are replaced
+    (out / 'outputs' / 'stale.txt').write_text('old')
+    status = demo.main(['--backend', 'sgbm', '--out', str(out), '--domain-id',
+                        str(ROS_DOMAIN_ID), '--no-progress'])
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    lines = captured.out.strip().splitlines()
+    assert len(lines) == 1, captured.out
+    match = re.match(r'demo: (\d+) frames through stereo_node \(backend sgbm\), EPE ([\d.]+) px '
+                     r'\(non-occluded\), bad-2 ([\d.]+) %, ([\d.]+) s/frame, \d+ s in all -> '
+                     r'(\S+) \(MCAP\), (\S+)/\*\.png$', lines[0])
+    assert match, lines[0]
+    frames, epe, bad2 = int(match[1]), float(match[2]), float(match[3])
+    assert frames == FRAMES
+    # Measured: EPE 0.77 px, bad-2 4.1 % (SGBM is deterministic; the bound leaves room).
+    assert 0.3 < epe < 1.2 and bad2 < 8.0
+    assert match[5] == str(out / 'outputs') and match[6] == str(out / 'previews')
+
+    with BagReader(out / 'outputs') as reader:
+        counts = {name: t.message_count for name, t in reader.topics.items()}
+        types = {name: t.type for name, t in reader.topics.items()}
+    assert counts == {t: FRAMES for t in demo.OUTPUTS}
+    assert types == {'/stereo/disparity': 'stereo_msgs/msg/DisparityImage',
+                     '/stereo/occlusion': 'sensor_msgs/msg/Image',
+                     '/stereo/points2': 'sensor_msgs/msg/PointCloud2',
+                     '/stereo/depth': 'sensor_msgs/msg/Image'}
+    assert not (out / 'outputs' / 'stale.txt').exists()
+    pngs = sorted(p.name for p in (out / 'previews').glob('*.png'))
+    assert pngs == sorted(f'{kind}_{i:04d}.png' for kind in ('disparity', 'error', 'occlusion')
+                          for i in range(FRAMES))
+    assert all((out / 'previews' / name).stat().st_size > 1000 for name in pngs)
+
+
+def test_demo_fails_clearly_without_a_bag(tmp_path, capsys):
+    assert demo.main(['--bag', str(tmp_path / 'missing'), '--out', str(tmp_path / 'o')]) == 1
+    assert 'demo failed: no sample bag at' in capsys.readouterr().err
