@@ -162,6 +162,7 @@ def test_process_bag_counts_left_images_without_a_right_partner(tmp_path, capsys
         in captured.err
 
 
+@pytest.mark.skipif(not SAMPLES.is_dir(), reason=f'no rosbag2 samples at {SAMPLES}')
 def test_stereo_topics_are_found_by_name_or_explained():
     with BagReader(SAMPLES / 'talker') as reader:
         with pytest.raises(BagError, match=r'no stereo pair found in .*Image topics are \[\]'):
