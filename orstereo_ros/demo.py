@@ -50,9 +50,10 @@ OUTPUTS = [f'{NAMESPACE}/disparity', f'{NAMESPACE}/occlusion', f'{NAMESPACE}/poi
            f'{NAMESPACE}/depth']
 DISPARITY_TOPIC = OUTPUTS[0]
 RECORD_DEPTH = 10
-# Replay time factors per backend for a bag recorded at 1 Hz (the bundled one): orstereo takes
-# about 1-3 s per 320x240 frame on a small CPU, so one frame every 4 s; sgbm well under 0.1 s.
-DEFAULT_RATES = {'orstereo': 0.25, 'orstereo_phase1': 0.25, 'sgbm': 2.0}
+# Seconds between replayed frames per backend (the default --rate is the bag's frame period
+# over this; x0.25 and x2 for the bundled 1 Hz bag): orstereo takes about 1-3 s per 320x240
+# frame on a small CPU, so one frame every 4 s; sgbm well under 0.1 s.
+FRAME_INTERVALS = {'orstereo': 4.0, 'orstereo_phase1': 4.0, 'sgbm': 0.5}
 READY = re.compile(r'stereo_node ready: backend (\S+) on (.+?),')
 FALLBACK = re.compile(r'backend (.+ unavailable .*; using sgbm)')
 
@@ -344,7 +345,7 @@ def run(bag: Path = DEFAULT_BAG, out: Path = Path('out/demo'), *, backend: str =
                             '')
             if fallback:
                 print(f'demo: warning: {fallback}', file=log)
-            factor = rate if rate is not None else DEFAULT_RATES.get(actual, 0.25)
+            factor = rate if rate is not None else period / FRAME_INTERVALS.get(actual, 4.0)
             interval = period / factor
             print(f'demo: stereo_node runs {actual} on {ready.group(2)}; replaying {frames} '
                   f'frames of {bag} at x{factor:g} (one every {interval:.2f} s)', file=log)
@@ -454,8 +455,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stereo_node's backend (default orstereo, which falls back to sgbm "
                         'without weights)')
     p.add_argument('--rate', type=float, default=None,
-                   help='replay time factor (default: x0.25 for orstereo, x2 for sgbm, for '
-                        'the bundled 1 Hz bag)')
+                   help='replay time factor (default: one frame every 4 s for orstereo, '
+                        'every 0.5 s for sgbm; x0.25 and x2 for the bundled 1 Hz bag)')
     p.add_argument('--weights', default='', help="orstereo checkpoint (default: shipped)")
     p.add_argument('--max-disparity', type=int, default=64,
                    help='search range in px (default 64; the sample stays below 48)')
