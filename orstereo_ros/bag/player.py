@@ -124,6 +124,9 @@ def play(node: Any, reader: BagReader, options: PlayOptions | None = None, *,
         if not options.loop or (options.loops and stats.passes >= options.loops):
             break
     stats.seconds = time.monotonic() - began
+    # Stay a moment before the caller tears the publishers down: samples still queued in the
+    # middleware (or awaiting a reliable reader's ack) would otherwise be lost on exit.
+    _sleep_until(time.monotonic() + SETTLE_S, should_stop)
     return stats
 
 
