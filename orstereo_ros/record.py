@@ -6,15 +6,13 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 import time
-from typing import Any
 
 from orstereo_ros.bag.recorder import Recorder
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import OrstereoError
+from orstereo_ros.ros.signals import init_rclpy_without_signal_handlers, stop_event_on_signals
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,14 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    rclpy.init(args=None, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    stop = stop_event_on_signals()
+    init_rclpy_without_signal_handlers()
     node = Node('orstereo_record')
     executor = SingleThreadedExecutor()
     executor.add_node(node)

@@ -7,14 +7,12 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
-from typing import Any
 
 from orstereo_ros.bag.player import PlayOptions, play
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.errors import OrstereoError
+from orstereo_ros.ros.signals import init_rclpy_without_signal_handlers, stop_event_on_signals
 
 
 def _remap(text: str) -> tuple[str, str]:
@@ -53,18 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.node import Node
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_event_on_signals()
     options = PlayOptions(rate=args.rate, start_offset_s=args.start_offset, loop=args.loop,
                           loops=args.loops, remap=dict(args.remap), topics=args.topics,
                           clock_hz=args.clock, delay_s=args.delay,
                           wait_for_subscribers_s=args.wait_for_subscribers)
-    rclpy.init(args=None, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    init_rclpy_without_signal_handlers()
     node = Node('orstereo_replay')
     bar = None
     try:
