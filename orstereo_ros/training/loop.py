@@ -13,7 +13,25 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
-from tqdm import tqdm
+
+try:
+    from tqdm import tqdm
+except ImportError:  # a bare GPU image may lack tqdm: train without a progress bar
+    class tqdm:  # noqa: N801
+        """Minimal stand-in with the calls the loop makes."""
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            self.n = 0
+
+        def set_postfix(self, **kwargs: Any) -> None: ...
+
+        def update(self, n: int = 1) -> None: ...
+
+        def close(self) -> None: ...
+
+        @staticmethod
+        def write(text: str) -> None:
+            print(text, flush=True)
 
 from orstereo_ros.errors import CheckpointError
 from orstereo_ros.model.checkpoint import load_checkpoint, save_checkpoint
