@@ -60,17 +60,13 @@ class PeakRss:
 
 
 def measure(fn: Callable[[], Any], device: str, repeats: int) -> tuple[dict[str, float], int]:
-    """Best-of-`repeats` timings (after one warm-up) and peak memory in bytes (over all
-    runs, warm-up included, so first-call allocations count)."""
+    """Best-of-`repeats` timings and peak memory in bytes. On CUDA one warm-up call comes
+    first (allocator, kernels); on CPU the first call is measured, so its allocations count."""
     if device == 'cuda':
-        torch.cuda.reset_peak_memory_stats()
         fn()
-        peak = torch.cuda.max_memory_allocated()
-    else:
-        with PeakRss() as mem:
-            fn()
-        peak = mem.peak
+        torch.cuda.synchronize()
     best: dict[str, float] | None = None
+    peak = 0
     for _ in range(repeats):
         if device == 'cuda':
             torch.cuda.reset_peak_memory_stats()
