@@ -6,6 +6,7 @@ Resumes from <run-dir>/last.safetensors when present. Never trains on ../shared/
 from __future__ import annotations
 
 import argparse
+import signal
 
 from orstereo_ros.model.config import MODEL_PROFILES
 from orstereo_ros.training.data import SampleConfig
@@ -42,7 +43,17 @@ def main(argv: list[str] | None = None) -> None:
                       checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                       threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
                       seed=a.seed)
-    Trainer(cfg).run()
+    # SIGTERM (and SIGINT, also when a background shell ignores it) ends the run through the
+    # loop's `finally`, which saves the checkpoint.
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    try:
+        Trainer(cfg).run()
+    except KeyboardInterrupt:
+        print('stopped by signal; checkpoint saved', flush=True)
 
 
 if __name__ == '__main__':
