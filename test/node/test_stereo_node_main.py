@@ -60,6 +60,18 @@ class NodeProcess:
         return rc
 
 
+
+def send_until_disparity(peer, msgs, node, tries: int, timeout: float):
+    """Send the set until a disparity comes back. The node process may match the peer's
+    writers a little after the peer matched its readers (discovery is per side)."""
+    for _ in range(tries):
+        peer.send(msgs)
+        try:
+            return peer.outputs['disparity'].wait(1, timeout=timeout)[0]
+        except TimeoutError:
+            continue
+    raise AssertionError(f'no disparity from the node process\n{node.log}')
+
 def test_default_node_publishes_and_exits_cleanly_on_sigint(ros):
     """Default parameters: orstereo with the shipped weights, or sgbm while they are missing."""
     ns = fresh_namespace()
@@ -76,17 +88,7 @@ def test_default_node_publishes_and_exits_cleanly_on_sigint(ros):
         wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
                    20.0, 'lazy node subscribed')
         msgs = pair_messages(rendered(6, 96, 128))
-        # The other process may match the peer's writers a little after the peer matched its
-        # readers (discovery is per side): send until a set comes back.
-        for _ in range(20):
-            peer.send(msgs)
-            try:
-                msg = peer.outputs['disparity'].wait(1, timeout=5.0)[0]
-                break
-            except TimeoutError:
-                continue
-        else:
-            raise AssertionError(f'no disparity from the node process\n{node.log}')
+        msg = send_until_disparity(peer, msgs, node, tries=20, timeout=5.0)
         assert msg.image.width == 128
     finally:
         rc = node.stop(signal.SIGINT)
@@ -141,15 +143,7 @@ def test_node_loads_a_checkpoint_given_as_weights_and_runs_orstereo(ros, tmp_pat
         wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
                    20.0, 'lazy node subscribed')
         msgs = pair_messages(rendered(6, 96, 128))
-        for _ in range(10):
-            peer.send(msgs)
-            try:
-                msg = peer.outputs['disparity'].wait(1, timeout=10.0)[0]
-                break
-            except TimeoutError:
-                continue
-        else:
-            raise AssertionError(f'no disparity from the node process\n{node.log}')
+        msg = send_until_disparity(peer, msgs, node, tries=10, timeout=10.0)
         assert (msg.image.height, msg.image.width, msg.max_disparity) == (96, 128, 64.0)
     finally:
         rc = node.stop(signal.SIGINT)
