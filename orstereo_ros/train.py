@@ -23,6 +23,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--height', type=int, default=SampleConfig.height, help='crop height')
     p.add_argument('--width', type=int, default=SampleConfig.width, help='crop width')
     p.add_argument('--max-disparity', type=float, default=SampleConfig.max_disparity)
+    p.add_argument('--sgbm-init-fraction', type=float, default=SampleConfig.sgbm_init_fraction,
+                   help='refine-mode samples that start from full-resolution SGBM')
+    p.add_argument('--sgbm-low-fraction', type=float, default=SampleConfig.sgbm_low_fraction,
+                   help='refine-mode samples that start from upsampled low-resolution SGBM')
     p.add_argument('--iters', type=int, default=d.iters, help='RRU iterations (paper: 4)')
     p.add_argument('--lr', type=float, default=d.lr)
     p.add_argument('--max-steps', type=int, default=d.max_steps, help='length of the lr schedule')
@@ -38,7 +42,9 @@ def main(argv: list[str] | None = None) -> None:
     cfg = TrainConfig(run_dir=a.run_dir, profile=a.profile, minutes=a.minutes,
                       batch_size=a.batch_size, iters=a.iters, lr=a.lr, max_steps=a.max_steps,
                       sample=SampleConfig(height=a.height, width=a.width,
-                                          max_disparity=a.max_disparity),
+                                          max_disparity=a.max_disparity,
+                                          sgbm_init_fraction=a.sgbm_init_fraction,
+                                          sgbm_low_fraction=a.sgbm_low_fraction),
                       refine_fraction=a.refine_fraction,
                       checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                       threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,

@@ -43,6 +43,9 @@ class NormalizedLocalRefinement(nn.Module):
         self.dec1 = conv(4 * c, 2 * c)
         self.dec0 = conv(3 * c, c)
         self.head = nn.Conv2d(c, 1, 3, padding=1)
+        # Zero-initialised output: an untrained NLR passes D0 through unchanged (do no harm).
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
 
     def forward(self, left: torch.Tensor, d0: torch.Tensor, occ_prob: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:

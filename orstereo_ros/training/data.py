@@ -2,8 +2,9 @@
 
 Each sample carries what phase 1 needs (left, right, GT) and what the refine (phase-2-style)
 mode needs: an initial disparity D_init and occlusion probability O_init, with the right
-image pre-warped by D_init. D_init is either OpenCV SGBM on the pair (the pluggable
-initializer) or a degraded GT that imitates an upsampled low-resolution estimate.
+image pre-warped by D_init. D_init is one of: OpenCV SGBM on the pair (the pluggable
+initializer, as phase 1 sees it), SGBM on the pair downsized by 2 or 4 and upsampled (as
+phase 2 sees an SGBM phase 1), or a degraded GT that imitates an upsampled network estimate.
 """
 
 from __future__ import annotations
@@ -24,12 +25,23 @@ VALIDATION_SEED = 900_000_000
 
 @dataclass(frozen=True)
 class SampleConfig:
-    """Crop size, disparity range and the mix of initial estimates for the refine mode."""
+    """Crop size, disparity range and the mix of initial estimates for the refine mode.
+
+    sgbm_init_fraction of the samples start from full-resolution SGBM, sgbm_low_fraction
+    from upsampled low-resolution SGBM, the rest from a degraded GT.
+    """
 
     height: int = 256
     width: int = 320
     max_disparity: float = 160.0
-    sgbm_init_fraction: float = 0.5
+    sgbm_init_fraction: float = 0.4
+    sgbm_low_fraction: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.sgbm_init_fraction and 0 <= self.sgbm_low_fraction
+                and self.sgbm_init_fraction + self.sgbm_low_fraction <= 1):
+            raise ValueError('sgbm_init_fraction and sgbm_low_fraction must be >= 0 and sum '
+                             f'to <= 1, got {self.sgbm_init_fraction}, {self.sgbm_low_fraction}')
 
 
 def warp_image_np(right: np.ndarray, disp: np.ndarray) -> np.ndarray:
@@ -65,14 +77,32 @@ def degraded_disparity(gt: np.ndarray, occ: np.ndarray, rng: np.random.Generator
     return d, o
 
 
+def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, factor: int = 1
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """SGBM on the pair downsized by `factor`, upsampled back: (D_init, O_init probability)."""
+    h, w = left.shape[:2]
+    if factor > 1:
+        size = (max(16, w // factor), max(16, h // factor))
+        left, right = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (left, right))
+    num = int(np.ceil(max(max_disparity * 1.1 / factor, 16) / 16)) * 16
+    res = SgbmBackend(SgbmConfig(max_disparity=num)).infer(left, right)
+    d, o = res.disparity, res.occlusion.astype(np.float32)
+    if factor > 1:
+        d = cv2.resize(d, (w, h), interpolation=cv2.INTER_LINEAR) * (w / d.shape[1])
+        o = cv2.resize(o, (w, h), interpolation=cv2.INTER_LINEAR)
+    return d.astype(np.float32), o
+
+
 def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor]:
     """Render one pair and its refine-mode inputs; tensors (C, H, W)."""
     rng = np.random.default_rng(seed + 7)
     pair = render_pair(seed, cfg.height, cfg.width, cfg.max_disparity)
-    if rng.random() < cfg.sgbm_init_fraction:
-        num = int(np.ceil(max(pair.max_disparity * 1.1, 16) / 16)) * 16
-        res = SgbmBackend(SgbmConfig(max_disparity=num)).infer(pair.left, pair.right)
-        d_init, o_init = res.disparity, res.occlusion
+    u = rng.random()
+    if u < cfg.sgbm_init_fraction:
+        d_init, o_init = sgbm_disparity(pair.left, pair.right, pair.max_disparity)
+    elif u < cfg.sgbm_init_fraction + cfg.sgbm_low_fraction:
+        factor = int(rng.choice([2, 4]))
+        d_init, o_init = sgbm_disparity(pair.left, pair.right, pair.max_disparity, factor)
     else:
         d_init, o_init = degraded_disparity(pair.disp_left, pair.occlusion, rng)
     warped = warp_image_np(pair.right, d_init)

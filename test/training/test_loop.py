@@ -1,0 +1,47 @@
+"""The training loop: a few real steps, the CSV log, checkpoint and resume."""
+
+import csv
+import json
+
+import pytest
+
+from orstereo_ros.model.checkpoint import load_checkpoint
+from orstereo_ros.training.data import SampleConfig
+from orstereo_ros.training.loop import LOG_FIELDS, TrainConfig, Trainer, lr_at
+
+
+def _cfg(run_dir, max_steps):
+    return TrainConfig(run_dir=str(run_dir), sample=SampleConfig(height=64, width=96,
+                       max_disparity=24), batch_size=1, iters=2, max_steps=max_steps,
+                       warmup_steps=2, minutes=5, validate_every=3, workers=0, threads=1,
+                       device='cpu', refine_fraction=0.5)
+
+
+def test_train_logs_every_step_and_resumes_from_the_checkpoint(tmp_path):
+    Trainer(_cfg(tmp_path, 3)).run()
+    model, info = load_checkpoint(tmp_path / 'last.safetensors')
+    assert info['step'] == 3 and info['crop'] == [64, 96]
+    with (tmp_path / 'log.csv').open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r['step']) for r in rows] == [1, 2, 3]
+    assert set(LOG_FIELDS) <= set(rows[0])
+    assert all(float(r['total']) > 0 for r in rows)
+    assert rows[2]['val-refine-epe'] != ''  # validated at step 3
+    assert json.loads((tmp_path / 'train_config.json').read_text())['max_steps'] == 3
+
+    resumed = Trainer(_cfg(tmp_path, 5))
+    assert resumed.step == 3
+    resumed.run()
+    with (tmp_path / 'log.csv').open() as f:
+        steps = [int(r['step']) for r in csv.DictReader(f)]
+    assert steps == [1, 2, 3, 4, 5]  # one header, appended rows
+    assert load_checkpoint(tmp_path / 'last.safetensors')[1]['step'] == 5
+
+
+def test_lr_warms_up_then_decays_to_five_percent():
+    cfg = TrainConfig(lr=1e-3, warmup_steps=10, max_steps=110)
+    assert lr_at(0, cfg) == pytest.approx(1e-4)
+    assert lr_at(10, cfg) == pytest.approx(1e-3)
+    assert lr_at(60, cfg) == pytest.approx(1e-3 * (0.05 + 0.95 * 0.5))
+    assert lr_at(110, cfg) == pytest.approx(5e-5)
+    assert lr_at(500, cfg) == pytest.approx(5e-5)

@@ -1,0 +1,64 @@
+"""Training samples: determinism, the refine-mode initial estimates, config checks."""
+
+import numpy as np
+import pytest
+import torch
+
+from orstereo_ros.training.data import (
+    SampleConfig,
+    degraded_disparity,
+    make_sample,
+    sgbm_disparity,
+    warp_image_np,
+)
+
+
+def _shifted_pair(disparity: int = 8, h: int = 96, w: int = 160):
+    rng = np.random.default_rng(3)
+    base = (rng.random((h, w + disparity)) * 255).astype(np.uint8)
+    base = np.repeat(base[:, :, None], 3, axis=2)
+    left = np.ascontiguousarray(base[:, :w])
+    right = np.ascontiguousarray(base[:, disparity:])  # x_right = x_left - d
+    return left, right
+
+
+@pytest.mark.parametrize('factor', [1, 2, 4])
+def test_sgbm_init_recovers_a_constant_shift_at_every_factor(factor):
+    left, right = _shifted_pair()
+    d, o = sgbm_disparity(left, right, max_disparity=16, factor=factor)
+    assert d.shape == o.shape == left.shape[:2] and d.dtype == np.float32
+    inner = d[8:-8, 40:-8]
+    assert abs(float(np.median(inner)) - 8.0) < 0.5
+    assert float(o[8:-8, 40:-8].mean()) < 0.2
+
+
+def test_make_sample_is_deterministic_and_complete():
+    cfg = SampleConfig(height=64, width=96, max_disparity=32)
+    a, b = make_sample(5, cfg), make_sample(5, cfg)
+    assert set(a) == {'left', 'right', 'warped', 'disp', 'valid', 'occluded', 'd_init', 'o_init'}
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert a['left'].shape == (3, 64, 96) and a['d_init'].shape == (1, 64, 96)
+    assert float(a['d_init'].min()) >= 0
+    assert not torch.equal(make_sample(6, cfg)['left'], a['left'])
+
+
+def test_warp_by_ground_truth_reproduces_the_left_view():
+    left, right = _shifted_pair(disparity=5)
+    warped = warp_image_np(right, np.full(left.shape[:2], 5.0, np.float32))
+    assert np.array_equal(warped[:, 5:], left[:, 5:])
+    assert not warped[:, :5].any()  # sampled outside the right image
+
+
+def test_degraded_disparity_stays_close_and_non_negative():
+    rng = np.random.default_rng(0)
+    gt = np.tile(np.linspace(10, 60, 128, dtype=np.float32), (96, 1))
+    d, o = degraded_disparity(gt, np.zeros_like(gt, bool), rng)
+    assert d.shape == gt.shape and float(d.min()) >= 0
+    assert 0 < float(np.abs(d - gt).mean()) < 10
+    assert 0 <= float(o.min()) and float(o.max()) <= 1
+
+
+def test_sample_config_rejects_fractions_over_one():
+    with pytest.raises(ValueError, match='sum'):
+        SampleConfig(sgbm_init_fraction=0.7, sgbm_low_fraction=0.5)
