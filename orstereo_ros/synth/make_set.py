@@ -1,7 +1,7 @@
 """Render a fixed synthetic set in Middlebury 2014 scene format.
 
 `python -m orstereo_ros.synth.make_set --out DIR --count N --height H --width W
---max-disparity D --seed S` writes DIR/synth_SSSSSS/ per pair (seed S + i):
+--max-disparity D --seed S [--full-range]` writes DIR/synth_SSSSSS/ per pair (seed S + i):
 im0.png, im1.png (RGB), disp0GT.pfm, disp1GT.pfm (float32 px, x_right = x_left - d),
 mask0nocc.png (255 = non-occluded, 128 = occluded or out of view, 0 = no GT; Middlebury
 convention) and calib.txt (a plausible camera: f = 0.8 * width px, baseline 100 mm, doffs 0).
@@ -58,10 +58,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--max-disparity', type=float, default=1200.0)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--no-photometric', action='store_true', help='clean images')
+    ap.add_argument('--full-range', action='store_true',
+                    help='every pair spans nearly all of --max-disparity (its range is 0.95-1.0 '
+                         'x it, its nearest shape at 0.9-1.0 x that): an evaluation set whose '
+                         'every pair has the large disparities')
     args = ap.parse_args(argv)
     if args.count < 1:
         raise ConfigError(f'--count must be >= 1, got {args.count}')
-    config = RenderConfig(photometric=None) if args.no_photometric else RenderConfig()
+    options: dict = {'photometric': None} if args.no_photometric else {}
+    if args.full_range:
+        options.update(disparity_fraction=(0.95, 1.0), front_at_max=1.0)
+    config = RenderConfig(**options)
     for i in tqdm(range(args.count), desc='render'):
         seed = args.seed + i
         pair = render_pair(seed, args.height, args.width, args.max_disparity, config)

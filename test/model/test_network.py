@@ -120,6 +120,7 @@ def test_convex_upsampling_of_a_constant_doubles_it():
 def test_nlr_residual_follows_scale_and_shift_of_the_input_disparity():
     torch.manual_seed(2)
     nlr = NormalizedLocalRefinement(8, 1e-6).eval()
+    torch.nn.init.normal_(nlr.head.weight, std=0.1)  # as after training (it starts at zero)
     left = torch.rand(1, 3, 32, 32)
     d0 = torch.rand(1, 1, 32, 32) * 10 + 5
     occ = torch.rand(1, 1, 32, 32)
@@ -128,6 +129,14 @@ def test_nlr_residual_follows_scale_and_shift_of_the_input_disparity():
         _, r_scaled = nlr(left, 7.0 * d0 + 100.0, occ)
     assert float(r.abs().mean()) > 0
     np.testing.assert_allclose(r_scaled.numpy(), 7.0 * r.numpy(), rtol=1e-3, atol=1e-5)
+
+
+def test_untrained_nlr_passes_the_disparity_through():
+    nlr = NormalizedLocalRefinement(8, 1e-6).eval()
+    d0 = torch.rand(1, 1, 32, 32) * 10 + 5
+    with torch.no_grad():
+        d, r = nlr(torch.rand(1, 3, 32, 32), d0, torch.rand(1, 1, 32, 32))
+    assert torch.equal(d, d0) and float(r.abs().max()) == 0.0
 
 
 def test_model_config_rejects_bad_values():

@@ -23,3 +23,11 @@ def test_make_set_writes_middlebury_folders_matching_the_rendered_pair(tmp_path)
     assert set(np.unique(mask)) <= {128, 255}
     calib = (scene / 'calib.txt').read_text()
     assert 'width=64' in calib and 'height=48' in calib and 'baseline=' in calib
+
+
+def test_full_range_sets_reach_nearly_the_maximum_disparity(tmp_path):
+    main(['--out', str(tmp_path), '--count', '3', '--height', '64', '--width', '160',
+          '--max-disparity', '60', '--seed', '3', '--full-range'])
+    for scene in sorted(tmp_path.iterdir()):
+        d = read_pfm(scene / 'disp0GT.pfm')
+        assert 0.9 * 0.95 * 60 - 0.5 <= float(d[np.isfinite(d)].max()) <= 60.5
