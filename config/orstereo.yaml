@@ -13,9 +13,9 @@
     phase1_width: 1024       # px, multiple of 32; narrower inputs run phase 1 only
     patch_size: 512          # px, multiple of 32
     patch_overlap: 32        # px, <= patch_size / 2
-    rru_iterations: [10, 10] # [phase 1, phase 2]
+    rru_iterations: [4, 4]   # [phase 1, phase 2]
     patch_batch: 4           # phase-2 patches per forward; halved on CUDA out-of-memory
-    initializer: network     # network | sgbm
+    initializer: sgbm        # sgbm | network
     max_disparity: 256       # px at full resolution (sgbm rounds up to a multiple of 16)
     # outputs [live]
     occlusion_threshold: 0.5             # occlusion mask = probability > threshold

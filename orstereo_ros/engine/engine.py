@@ -48,19 +48,19 @@ class EngineConfig:
         phase1_iterations, phase2_iterations: RRU iterations in each phase.
         patch_batch: patches per forward in phase 2 (bounds peak memory).
         two_phase: False stops after phase 1 and upsamples (the phase-1-only baseline).
-        initializer: 'network' (BDE + BME) or 'sgbm' (OpenCV SGBM on the phase-1 pair, then
-            refined by RRU + NLR).
+        initializer: 'sgbm' (OpenCV SGBM on the phase-1 pair, then refined by RRU + NLR; the
+            default, DESIGN.md §5) or 'network' (the network's own BDE + BME).
         max_disparity: full-resolution disparity range for the sgbm initializer.
     """
 
     phase1_width: int = 1024
     patch_size: int = 512
     patch_overlap: int = 32
-    phase1_iterations: int = 10
-    phase2_iterations: int = 10
+    phase1_iterations: int = 4
+    phase2_iterations: int = 4
     patch_batch: int = 4
     two_phase: bool = True
-    initializer: str = 'network'
+    initializer: str = 'sgbm'
     max_disparity: int = 256
 
     def __post_init__(self) -> None:
@@ -235,8 +235,8 @@ class StereoEngine:
 def _orstereo_factory(two_phase: bool, name: str):
     def factory(weights: str | None = None, device: str = 'auto', precision: str = 'fp32',
                 phase1_width: int = 1024, patch_size: int = 512, patch_overlap: int = 32,
-                rru_iterations: int | tuple[int, int] = 10, patch_batch: int = 4,
-                max_disparity: int = 256, initializer: str = 'network', **_: Any
+                rru_iterations: int | tuple[int, int] = 4, patch_batch: int = 4,
+                max_disparity: int = 256, initializer: str = 'sgbm', **_: Any
                 ) -> StereoEngine:
         n1, n2 = (rru_iterations, rru_iterations) if isinstance(rru_iterations, int) \
             else tuple(rru_iterations)

@@ -105,11 +105,12 @@ PARAMS: tuple[ParamSpec, ...] = (
     _P('patch_size', 512, 'phase-2 patch side (px, multiple of 32)', 64, 4096, 32),
     _P('patch_overlap', 32, 'overlap of neighbouring phase-2 patches (px, <= patch_size/2)',
        0, 2048),
-    _P('rru_iterations', [10, 10], 'RRU iterations [phase 1, phase 2] (one value = both), '
+    _P('rru_iterations', [4, 4], 'RRU iterations [phase 1, phase 2] (one value = both), '
        'each 1..64'),
     _P('patch_batch', 4, 'phase-2 patches per forward pass (bounds GPU memory; halved '
        'automatically on CUDA out-of-memory)', 1, 256),
-    _P('initializer', 'network', 'phase-1 initial disparity: network (BDE + BME) or sgbm',
+    _P('initializer', 'sgbm', 'phase-1 initial disparity: sgbm (refined by RRU + NLR) or network '
+       '(BDE + BME)',
        choices=INITIALIZER_CHOICES),
     _P('max_disparity', 256, 'disparity search range at full resolution (px); sgbm rounds '
        'it up to a multiple of 16', 1, 4096),
