@@ -214,6 +214,12 @@ class Peer(Node):
     def next_stamp(self) -> int:
         return next(self._stamps)
 
+    def prime_camera_info(self, node: StereoNode, msgs: StereoMessages) -> None:
+        """Publish both camera_infos and wait until the node has cached them."""
+        self.inputs['left_info'].publish(msgs.left_info)
+        self.inputs['right_info'].publish(msgs.right_info)
+        wait_until(lambda: node.has_camera_info, what='camera_info cached')
+
     def send(self, msgs: StereoMessages, stamp: int | None = None, info: bool = True) -> int:
         """Publish one set (infos first, as a camera driver does); returns its stamp."""
         stamp = self.next_stamp() if stamp is None else stamp

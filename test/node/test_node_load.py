@@ -24,12 +24,6 @@ def os_threads() -> int:
     return len(list(Path('/proc/self/task').iterdir()))
 
 
-def _prime_infos(node, peer, msgs) -> None:
-    peer.inputs['left_info'].publish(msgs.left_info)
-    peer.inputs['right_info'].publish(msgs.right_info)
-    wait_until(lambda: node.has_camera_info, what='camera_info cached')
-
-
 def test_burst_of_twenty_sets_processes_the_newest_and_counts_the_drops(ros, record_property):
     pair = rendered(6, 96, 128)
     slow = SlowBackend(create_backend('sgbm', max_disparity=32), delay=0.25)
@@ -37,7 +31,7 @@ def test_burst_of_twenty_sets_processes_the_newest_and_counts_the_drops(ros, rec
     peer.listen('disparity', 'occlusion')
     peer.wait_matched(node)
     msgs = pair_messages(pair)
-    _prime_infos(node, peer, msgs)
+    peer.prime_camera_info(node, msgs)
     rss = []
     for _ in range(3):
         processed_before = node.stats.snapshot()['processed']
@@ -81,7 +75,7 @@ def test_soak_of_300_small_frames_keeps_rss_and_threads_flat(ros, record_propert
         collector.keep = 4  # the test itself must not hold 300 clouds
     peer.wait_matched(node)
     msgs = pair_messages(pair)
-    _prime_infos(node, peer, msgs)
+    peer.prime_camera_info(node, msgs)
     figures = {}
     t0 = time.monotonic()
     for i in range(300):

@@ -92,9 +92,7 @@ def test_point_cloud_options_change_the_next_cloud(sgbm_node, pair):
     peer.listen('points2')
     peer.wait_matched(node)
     msgs = pair_messages(pair)
-    peer.inputs['left_info'].publish(msgs.left_info)
-    peer.inputs['right_info'].publish(msgs.right_info)
-    wait_until(lambda: node.has_camera_info, what='camera_info cached')
+    peer.prime_camera_info(node, msgs)
     cloud = output_for(peer, 'points2', peer.send(msgs))
     assert (cloud.height, cloud.width, cloud.point_step) == (H, W, 32)
     results = node.set_parameters([Parameter('point_cloud_stride', value=2),
