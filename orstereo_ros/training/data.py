@@ -84,7 +84,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, fa
     if factor > 1:
         size = (max(16, w // factor), max(16, h // factor))
         left, right = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (left, right))
-    num = int(np.ceil(max(max_disparity * 1.1 / factor, 16) / 16)) * 16
+    num = max(16, int(np.ceil(max_disparity * 1.1 / factor)))  # SGBM rounds it up to 16s
     res = SgbmBackend(SgbmConfig(max_disparity=num)).infer(left, right)
     d, o = res.disparity, res.occlusion.astype(np.float32)
     if factor > 1:
