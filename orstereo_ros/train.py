@@ -9,6 +9,7 @@ import argparse
 import signal
 
 from orstereo_ros.model.config import MODEL_PROFILES
+from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
 from orstereo_ros.training.data import SampleConfig
 from orstereo_ros.training.loop import TrainConfig, Trainer
 
@@ -27,10 +28,19 @@ def main(argv: list[str] | None = None) -> None:
                    help='refine-mode samples that start from full-resolution SGBM')
     p.add_argument('--sgbm-low-fraction', type=float, default=SampleConfig.sgbm_low_fraction,
                    help='refine-mode samples that start from upsampled low-resolution SGBM')
+    p.add_argument('--near-gt-fraction', type=float, default=SampleConfig.near_gt_fraction,
+                   help="refine-mode samples that start from GT with a good matcher's errors")
+    p.add_argument('--photometric', default=SampleConfig.photometric,
+                   choices=sorted(PHOTOMETRIC_PRESETS), help='photometric augmentation preset')
     p.add_argument('--iters', type=int, default=d.iters, help='RRU iterations (paper: 4)')
     p.add_argument('--lr', type=float, default=d.lr)
     p.add_argument('--max-steps', type=int, default=d.max_steps, help='length of the lr schedule')
     p.add_argument('--refine-fraction', type=float, default=d.refine_fraction)
+    p.add_argument('--occluded-weight', type=float, default=d.occluded_weight,
+                   help='weight of occluded pixels in the disparity losses')
+    p.add_argument('--train-only', nargs='+', default=list(d.train_only), metavar='MODULE',
+                   help='train only these modules (fe, bde, bme, context, rru, nlr); '
+                        'the rest stay frozen')
     p.add_argument('--checkpoint-minutes', type=float, default=d.checkpoint_minutes)
     p.add_argument('--validate-every', type=int, default=d.validate_every)
     p.add_argument('--threads', type=int, default=d.threads)
@@ -44,8 +54,11 @@ def main(argv: list[str] | None = None) -> None:
                       sample=SampleConfig(height=a.height, width=a.width,
                                           max_disparity=a.max_disparity,
                                           sgbm_init_fraction=a.sgbm_init_fraction,
-                                          sgbm_low_fraction=a.sgbm_low_fraction),
-                      refine_fraction=a.refine_fraction,
+                                          sgbm_low_fraction=a.sgbm_low_fraction,
+                                          near_gt_fraction=a.near_gt_fraction,
+                                          photometric=a.photometric),
+                      refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
+                      train_only=tuple(a.train_only),
                       checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                       threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
                       seed=a.seed)

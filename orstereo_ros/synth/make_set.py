@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from orstereo_ros.errors import ConfigError, InputError
 from orstereo_ros.pfm import write_pfm
+from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
 from orstereo_ros.synth.render import RenderConfig, SyntheticPair, render_pair
 
 
@@ -57,7 +58,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--width', type=int, default=4112)
     ap.add_argument('--max-disparity', type=float, default=1200.0)
     ap.add_argument('--seed', type=int, default=0)
-    ap.add_argument('--no-photometric', action='store_true', help='clean images')
+    ap.add_argument('--photometric', default='full', choices=sorted(PHOTOMETRIC_PRESETS),
+                    help="photometric differences: 'full' (training ranges), 'mild' (a "
+                         "well-calibrated rig) or 'none' (clean images)")
     ap.add_argument('--full-range', action='store_true',
                     help='every pair spans nearly all of --max-disparity (its range is 0.95-1.0 '
                          'x it, its nearest shape at 0.9-1.0 x that): an evaluation set whose '
@@ -65,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.count < 1:
         raise ConfigError(f'--count must be >= 1, got {args.count}')
-    options: dict = {'photometric': None} if args.no_photometric else {}
+    options: dict = {'photometric': PHOTOMETRIC_PRESETS[args.photometric]}
     if args.full_range:
         options.update(disparity_fraction=(0.95, 1.0), front_at_max=1.0)
     config = RenderConfig(**options)

@@ -29,6 +29,17 @@ class PhotometricConfig:
     jpeg_quality: tuple[int, int] = (35, 95)
 
 
+# Photometric differences of a well-calibrated rig (matched exposure, little noise or
+# compression): what the real evaluation pairs look like, and what the refine fine-tune sees.
+MILD_PHOTOMETRIC = PhotometricConfig(
+    gamma=(0.85, 1.2), channel_gain=(0.9, 1.1), brightness=(-0.04, 0.04), contrast=(0.85, 1.15),
+    view_gain=(0.97, 1.03), view_gamma=(0.98, 1.02), noise_sigma=(0.0, 0.008),
+    blur_probability=0.15, blur_sigma=(0.3, 0.8), jpeg_probability=0.15, jpeg_quality=(70, 95))
+
+PHOTOMETRIC_PRESETS: dict[str, PhotometricConfig | None] = {
+    'full': PhotometricConfig(), 'mild': MILD_PHOTOMETRIC, 'none': None}
+
+
 def _u(rng: np.random.Generator, lohi: tuple[float, float], size: int | None = None):
     return rng.uniform(lohi[0], lohi[1], size)
 

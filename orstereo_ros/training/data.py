@@ -4,7 +4,9 @@ Each sample carries what phase 1 needs (left, right, GT) and what the refine (ph
 mode needs: an initial disparity D_init and occlusion probability O_init, with the right
 image pre-warped by D_init. D_init is one of: OpenCV SGBM on the pair (the pluggable
 initializer, as phase 1 sees it), SGBM on the pair downsized by 2 or 4 and upsampled (as
-phase 2 sees an SGBM phase 1), or a degraded GT that imitates an upsampled network estimate.
+phase 2 sees an SGBM phase 1), a near-GT estimate with the errors of a good matcher on a
+well-textured pair (what SGBM gives on real scenes), or a degraded GT that imitates an
+upsampled network estimate.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
-from orstereo_ros.synth.render import render_pair
+from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
+from orstereo_ros.synth.render import RenderConfig, render_pair
 from orstereo_ros.synth.textures import value_noise
 
 VALIDATION_SEED = 900_000_000
@@ -28,7 +31,9 @@ class SampleConfig:
     """Crop size, disparity range and the mix of initial estimates for the refine mode.
 
     sgbm_init_fraction of the samples start from full-resolution SGBM, sgbm_low_fraction
-    from upsampled low-resolution SGBM, the rest from a degraded GT.
+    from upsampled low-resolution SGBM, near_gt_fraction from a near-GT estimate with a good
+    matcher's errors, the rest from a degraded GT. photometric names a preset of
+    synth.photometric ('full', 'mild', 'none').
     """
 
     height: int = 256
@@ -36,12 +41,17 @@ class SampleConfig:
     max_disparity: float = 160.0
     sgbm_init_fraction: float = 0.4
     sgbm_low_fraction: float = 0.3
+    near_gt_fraction: float = 0.0
+    photometric: str = 'full'
 
     def __post_init__(self) -> None:
-        if not (0 <= self.sgbm_init_fraction and 0 <= self.sgbm_low_fraction
-                and self.sgbm_init_fraction + self.sgbm_low_fraction <= 1):
-            raise ValueError('sgbm_init_fraction and sgbm_low_fraction must be >= 0 and sum '
-                             f'to <= 1, got {self.sgbm_init_fraction}, {self.sgbm_low_fraction}')
+        fractions = (self.sgbm_init_fraction, self.sgbm_low_fraction, self.near_gt_fraction)
+        if min(fractions) < 0 or sum(fractions) > 1:
+            raise ValueError('sgbm_init_fraction, sgbm_low_fraction and near_gt_fraction must '
+                             f'be >= 0 and sum to <= 1, got {fractions}')
+        if self.photometric not in PHOTOMETRIC_PRESETS:
+            raise ValueError(f'photometric must be one of {sorted(PHOTOMETRIC_PRESETS)}, got '
+                             f'{self.photometric!r}')
 
 
 def warp_image_np(right: np.ndarray, disp: np.ndarray) -> np.ndarray:
@@ -77,6 +87,35 @@ def degraded_disparity(gt: np.ndarray, occ: np.ndarray, rng: np.random.Generator
     return d, o
 
 
+def near_gt_disparity(gt: np.ndarray, occ: np.ndarray, rng: np.random.Generator
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Imitate SGBM on a well-textured pair: GT with pixel locking and sub-pixel noise,
+    foreground fattened by 1-4 px at discontinuities, occlusions filled from the background,
+    a few small wrong patches, 1/16 px steps. Returns (D_init, O_init probability)."""
+    h, w = gt.shape
+    d = np.nan_to_num(gt.astype(np.float32))
+    k = int(rng.integers(1, 5))
+    fat = cv2.dilate(d, np.ones((2 * k + 1, 2 * k + 1), np.uint8))
+    d = np.where(fat - d > 1.0, fat, d)  # discontinuities only: slanted planes stay put
+    bg = cv2.erode(d, np.ones((1, 2 * int(rng.integers(4, 16)) + 1), np.uint8))
+    d = np.where(occ, bg, d)
+    lock = rng.uniform(0.0, 0.5)  # sub-pixel estimates pulled towards whole pixels
+    d = np.round(d) + (d - np.round(d)) * (1.0 - lock)
+    d = d + rng.uniform(0.0, 0.3) * (value_noise(rng, h, w, scale=rng.uniform(4, 32)) * 2 - 1)
+    d = d + rng.normal(0.0, rng.uniform(0.0, 0.15), size=d.shape)
+    o = occ.astype(np.float32)
+    yy, xx = np.ogrid[:h, :w]
+    for _ in range(int(rng.integers(0, 7))):
+        cy, cx, r = rng.integers(0, h), rng.integers(0, w), int(rng.integers(2, 12))
+        blob = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
+        d = np.where(blob, d + rng.choice([-1, 1]) * rng.uniform(2.0, 20.0), d)
+        if rng.random() < 0.5:
+            o = np.where(blob, 1.0, o)
+    d = np.round(np.maximum(d, 0.0) * 16) / 16
+    o = cv2.dilate(o, np.ones((3, 3), np.uint8)) if rng.random() < 0.5 else o
+    return d.astype(np.float32), o.astype(np.float32)
+
+
 def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, factor: int = 1
                    ) -> tuple[np.ndarray, np.ndarray]:
     """SGBM on the pair downsized by `factor`, upsampled back: (D_init, O_init probability)."""
@@ -96,13 +135,16 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, fa
 def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor]:
     """Render one pair and its refine-mode inputs; tensors (C, H, W)."""
     rng = np.random.default_rng(seed + 7)
-    pair = render_pair(seed, cfg.height, cfg.width, cfg.max_disparity)
+    pair = render_pair(seed, cfg.height, cfg.width, cfg.max_disparity,
+                       RenderConfig(photometric=PHOTOMETRIC_PRESETS[cfg.photometric]))
     u = rng.random()
     if u < cfg.sgbm_init_fraction:
         d_init, o_init = sgbm_disparity(pair.left, pair.right, pair.max_disparity)
     elif u < cfg.sgbm_init_fraction + cfg.sgbm_low_fraction:
         factor = int(rng.choice([2, 4]))
         d_init, o_init = sgbm_disparity(pair.left, pair.right, pair.max_disparity, factor)
+    elif u < cfg.sgbm_init_fraction + cfg.sgbm_low_fraction + cfg.near_gt_fraction:
+        d_init, o_init = near_gt_disparity(pair.disp_left, pair.occlusion, rng)
     else:
         d_init, o_init = degraded_disparity(pair.disp_left, pair.occlusion, rng)
     warped = warp_image_np(pair.right, d_init)

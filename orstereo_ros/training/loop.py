@@ -37,7 +37,7 @@ from orstereo_ros.errors import CheckpointError
 from orstereo_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
-from orstereo_ros.training.losses import orstereo_loss
+from orstereo_ros.training.losses import LossWeights, orstereo_loss
 
 LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'epe',
               'grad_norm')
@@ -57,6 +57,8 @@ class TrainConfig:
     warmup_steps: int = 300
     max_steps: int = 200_000
     refine_fraction: float = 0.5  # share of steps in refine (phase-2-style) mode
+    occluded_weight: float = 1.0  # weight of occluded pixels in the disparity losses
+    train_only: tuple[str, ...] = ()  # top-level modules to train (empty: all); rest frozen
     minutes: float = 60.0  # wall-time budget of this invocation
     checkpoint_minutes: float = 5.0
     validate_every: int = 500
@@ -122,8 +124,9 @@ class Trainer:
         else:
             torch.manual_seed(cfg.seed)
             self.model = build_model(cfg.profile).to(self.device)
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
-                                     weight_decay=cfg.weight_decay)
+        self.params = self._trainable_parameters()
+        self.loss_weights = LossWeights(occluded_d=cfg.occluded_weight)
+        self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if self.state_path.is_file() and self.step:
             try:
                 state = torch.load(self.state_path, map_location=self.device, weights_only=True)
@@ -133,6 +136,18 @@ class Trainer:
                                       ) from err
         self.rng = np.random.default_rng(cfg.seed + self.step)
         (self.run_dir / 'train_config.json').write_text(json.dumps(asdict(self.cfg), indent=2))
+
+    def _trainable_parameters(self) -> list[torch.nn.Parameter]:
+        """Freeze every top-level module not in cfg.train_only (when it is set)."""
+        names = dict(self.model.named_children())
+        unknown = sorted(set(self.cfg.train_only) - set(names))
+        if unknown:
+            raise ValueError(f'train_only names unknown modules {unknown}; the model has '
+                             f'{sorted(names)}')
+        if self.cfg.train_only:
+            for name, module in names.items():
+                module.requires_grad_(name in self.cfg.train_only)
+        return [p for p in self.model.parameters() if p.requires_grad]
 
     def save(self, extra: dict[str, Any] | None = None) -> None:
         info = {'step': self.step, 'train_seconds': round(self.seconds, 1),
@@ -178,10 +193,10 @@ class Trainer:
                 with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=amp):
                     out = forward_mode(self.model, batch, mode, cfg.iters)
                 loss, terms = orstereo_loss(out, batch['disp'], batch['valid'],
-                                            batch['occluded'])
+                                            batch['occluded'], self.loss_weights)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
-                gn = torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+                gn = torch.nn.utils.clip_grad_norm_(self.params, 1.0)
                 if torch.isfinite(gn):
                     self.opt.step()
                 self.step += 1

@@ -22,11 +22,12 @@ class LossWeights:
     d: float = 2.0
     gamma_d: float = 0.8
     gamma_o: float = 0.8
+    occluded_d: float = 1.0  # weight of occluded pixels in the D1 and D terms (ours)
 
 
 def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
                      ) -> torch.Tensor:
-    """Mean smooth-L1 over mask (B,1,H,W bool); 0 when the mask is empty."""
+    """Mean smooth-L1 over mask (B,1,H,W, bool or per-pixel weights); 0 when it is empty."""
     m = mask.to(pred.dtype)
     loss = F.smooth_l1_loss(pred, torch.nan_to_num(target), reduction='none') * m
     return loss.sum() / m.sum().clamp_min(1.0)
@@ -47,6 +48,14 @@ def occlusion_target(occluded: torch.Tensor, valid: torch.Tensor, factor: int
         return occluded, valid
     frac = F.avg_pool2d(occluded.float(), factor)
     return frac > 0.5, F.avg_pool2d(valid.float(), factor) >= 0.5
+
+
+def _occlusion_weighted(valid: torch.Tensor, occluded: torch.Tensor, weight: float
+                        ) -> torch.Tensor:
+    """valid as float, with occluded pixels down-weighted to `weight` (valid itself at 1)."""
+    if weight == 1.0:
+        return valid
+    return valid.float() * torch.where(occluded, weight, 1.0)
 
 
 def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tensor,
@@ -74,13 +83,15 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
     if n:
         d1_t, v1 = downsample_disparity_gt(disp_gt, valid, 2)
         o1_t, ov1 = occlusion_target(occluded, valid, 2)
+        w1 = _occlusion_weighted(v1, o1_t, weights.occluded_d)
         terms['d1'] = weights.d1 * sum(
-            weights.gamma_d ** (n - i + 1) * masked_smooth_l1(d, d1_t, v1)
+            weights.gamma_d ** (n - i + 1) * masked_smooth_l1(d, d1_t, w1)
             for i, d in enumerate(out.d1_iterations, start=1))
         terms['o1'] = weights.o1 * sum(
             weights.gamma_o ** (n - i + 1) * masked_cross_entropy(o, o1_t, ov1)
             for i, o in enumerate(out.o1_iterations, start=1))
-    terms['d'] = weights.d * masked_smooth_l1(out.disparity, disp_gt, valid)
+    terms['d'] = weights.d * masked_smooth_l1(
+        out.disparity, disp_gt, _occlusion_weighted(valid, occluded, weights.occluded_d))
     total = sum(terms.values())
     log = {k: float(v.detach()) for k, v in terms.items()}
     log['total'] = float(total.detach())

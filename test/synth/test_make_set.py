@@ -2,10 +2,13 @@
 
 import cv2
 import numpy as np
+import pytest
 
 from orstereo_ros.pfm import read_pfm
 from orstereo_ros.synth import render_pair
 from orstereo_ros.synth.make_set import main
+from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
+from orstereo_ros.synth.render import RenderConfig
 
 
 def test_make_set_writes_middlebury_folders_matching_the_rendered_pair(tmp_path):
@@ -31,3 +34,14 @@ def test_full_range_sets_reach_nearly_the_maximum_disparity(tmp_path):
     for scene in sorted(tmp_path.iterdir()):
         d = read_pfm(scene / 'disp0GT.pfm')
         assert 0.9 * 0.95 * 60 - 0.5 <= float(d[np.isfinite(d)].max()) <= 60.5
+
+
+@pytest.mark.parametrize('preset', ['none', 'mild'])
+def test_photometric_presets_render_the_same_pairs_as_the_library(tmp_path, preset):
+    main(['--out', str(tmp_path), '--count', '1', '--height', '48', '--width', '64',
+          '--max-disparity', '20', '--seed', '5', '--photometric', preset])
+    pair = render_pair(5, 48, 64, 20, RenderConfig(photometric=PHOTOMETRIC_PRESETS[preset]))
+    left = cv2.imread(str(tmp_path / 'synth_000005' / 'im0.png'))[:, :, ::-1]
+    np.testing.assert_array_equal(left, pair.left)
+    assert (preset == 'none') == np.array_equal(left, render_pair(
+        5, 48, 64, 20, RenderConfig(photometric=None)).left)

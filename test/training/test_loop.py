@@ -4,17 +4,19 @@ import csv
 import json
 
 import pytest
+import torch
 
 from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.training.data import SampleConfig
 from orstereo_ros.training.loop import LOG_FIELDS, TrainConfig, Trainer, lr_at
 
 
-def _cfg(run_dir, max_steps):
-    return TrainConfig(run_dir=str(run_dir), sample=SampleConfig(height=64, width=96,
-                       max_disparity=24), batch_size=1, iters=2, max_steps=max_steps,
-                       warmup_steps=2, minutes=5, validate_every=3, workers=0, threads=1,
-                       device='cpu', refine_fraction=0.5)
+def _cfg(run_dir, max_steps, **changes):
+    options = dict(run_dir=str(run_dir), sample=SampleConfig(height=64, width=96,
+                   max_disparity=24), batch_size=1, iters=2, max_steps=max_steps,
+                   warmup_steps=2, minutes=5, validate_every=3, workers=0, threads=1,
+                   device='cpu', refine_fraction=0.5)
+    return TrainConfig(**{**options, **changes})
 
 
 def test_train_logs_every_step_and_resumes_from_the_checkpoint(tmp_path):
@@ -45,3 +47,18 @@ def test_lr_warms_up_then_decays_to_five_percent():
     assert lr_at(60, cfg) == pytest.approx(1e-3 * (0.05 + 0.95 * 0.5))
     assert lr_at(110, cfg) == pytest.approx(5e-5)
     assert lr_at(500, cfg) == pytest.approx(5e-5)
+
+
+def test_train_only_leaves_the_other_modules_untouched(tmp_path):
+    trainer = Trainer(_cfg(tmp_path, 2, train_only=('rru', 'nlr'), refine_fraction=1.0,
+                           occluded_weight=0.2))
+    before = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    trainer.run()
+    after = load_checkpoint(tmp_path / 'last.safetensors')[0].state_dict()
+    changed = {k.split('.')[0] for k in before if not torch.equal(before[k], after[k])}
+    assert changed == {'rru', 'nlr'}
+
+
+def test_train_only_rejects_unknown_modules(tmp_path):
+    with pytest.raises(ValueError, match='unknown modules'):
+        Trainer(_cfg(tmp_path, 1, train_only=('rru', 'decoder')))

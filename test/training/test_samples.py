@@ -8,6 +8,7 @@ from orstereo_ros.training.data import (
     SampleConfig,
     degraded_disparity,
     make_sample,
+    near_gt_disparity,
     sgbm_disparity,
     warp_image_np,
 )
@@ -62,3 +63,45 @@ def test_degraded_disparity_stays_close_and_non_negative():
 def test_sample_config_rejects_fractions_over_one():
     with pytest.raises(ValueError, match='sum'):
         SampleConfig(sgbm_init_fraction=0.7, sgbm_low_fraction=0.5)
+
+
+def test_near_gt_disparity_fattens_foreground_and_fills_occlusions_from_the_background():
+    h, w = 64, 128
+    gt = np.full((h, w), 5.0, np.float32)
+    gt[:, 64:96] = 25.0  # a foreground bar; the background just left of it is seen by the
+    occ = np.zeros((h, w), bool)  # left camera only
+    occ[:, 44:64] = True
+    errors = []
+    for seed in range(20):
+        d, o = near_gt_disparity(gt, occ, np.random.default_rng(seed))
+        assert d.shape == gt.shape and float(d.min()) >= 0
+        np.testing.assert_array_equal(d * 16, np.round(d * 16))  # 1/16 px steps, like SGBM
+        assert np.median(d[:, 46:60]) == pytest.approx(5.0, abs=0.5)  # background fill
+        assert np.median(d[:, 96]) == pytest.approx(25.0, abs=0.5)  # fattened foreground
+        assert 0 <= float(o.min()) and float(o.max()) <= 1 and o[:, 50].all()
+        errors.append(np.median(np.abs(d - gt)[:, 70:90]))
+    assert 0 < float(np.mean(errors)) < 0.5  # sub-pixel errors away from the edge
+
+
+def test_sample_config_checks_the_near_gt_fraction_and_the_photometric_preset():
+    with pytest.raises(ValueError, match='sum'):
+        SampleConfig(sgbm_init_fraction=0.5, sgbm_low_fraction=0.2, near_gt_fraction=0.4)
+    with pytest.raises(ValueError, match='photometric'):
+        SampleConfig(photometric='harsh')
+
+
+def test_mild_photometric_samples_keep_the_views_closer_than_full():
+    def view_gap(photometric: str) -> float:
+        cfg = SampleConfig(height=64, width=96, max_disparity=8, sgbm_init_fraction=0.0,
+                           sgbm_low_fraction=0.0, near_gt_fraction=1.0, photometric=photometric)
+        gaps = []
+        for seed in range(12):
+            s = make_sample(seed, cfg)
+            warped = torch.from_numpy(warp_image_np(
+                (s['right'].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
+                s['disp'][0].numpy())).float() / 255
+            ok = ~s['occluded'][0]
+            gaps.append(float((s['left'].permute(1, 2, 0) - warped).abs()[ok].mean()))
+        return float(np.mean(gaps))
+
+    assert view_gap('none') < view_gap('mild') < view_gap('full')

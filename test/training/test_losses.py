@@ -1,0 +1,40 @@
+"""Training losses of eq. (3): which terms appear, and the occluded-pixel weight."""
+
+import pytest
+import torch
+
+from orstereo_ros.model.orstereo import ORStereoOutput
+from orstereo_ros.training.losses import LossWeights, orstereo_loss
+
+
+def _refine_output(pred: torch.Tensor) -> ORStereoOutput:
+    b, _, h, w = pred.shape
+    logits = torch.zeros(b, 2, h, w)
+    half = torch.nn.functional.avg_pool2d(pred, 2) / 2
+    return ORStereoOutput(disparity=pred, occlusion_logits=logits, disparity_rru=pred,
+                          d1_iterations=[half], o1_iterations=[torch.zeros(b, 2, h // 2, w // 2)])
+
+
+def test_occluded_weight_zero_ignores_errors_on_occluded_pixels():
+    gt = torch.full((1, 1, 8, 8), 10.0)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    occluded = torch.zeros_like(valid)
+    occluded[..., :, :4] = True  # the left half, whole 2x2 blocks at level 1 too
+    pred = gt.clone()
+    pred[..., :, :4] = 30.0  # wrong only where occluded
+    _, full = orstereo_loss(_refine_output(pred), gt, valid, occluded)
+    _, noc = orstereo_loss(_refine_output(pred), gt, valid, occluded, LossWeights(occluded_d=0.0))
+    assert full['d'] > 1.0 and full['d1'] > 1.0
+    assert noc['d'] == pytest.approx(0.0) and noc['d1'] == pytest.approx(0.0)
+    assert 'd4' not in noc and noc['epe'] == pytest.approx(10.0)  # the log still counts all
+
+
+def test_occluded_weight_scales_between_the_extremes():
+    gt = torch.zeros(1, 1, 8, 8)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    occluded = torch.zeros_like(valid)
+    occluded[..., :, :4] = True
+    pred = torch.full_like(gt, 3.0)  # the same error everywhere
+    d = [orstereo_loss(_refine_output(pred), gt, valid, occluded, LossWeights(occluded_d=w))[1]
+         ['d'] for w in (0.0, 0.2, 1.0)]
+    assert d[0] == pytest.approx(d[1]) == pytest.approx(d[2])  # a mean: the weight cancels
