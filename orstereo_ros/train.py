@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import signal
 
+from orstereo_ros.errors import CheckpointError
 from orstereo_ros.model.config import MODEL_PROFILES
 from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
 from orstereo_ros.training.data import SampleConfig
@@ -49,19 +50,23 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--no-amp', action='store_true', help='disable bf16 autocast on CUDA')
     p.add_argument('--seed', type=int, default=d.seed)
     a = p.parse_args(argv)
-    cfg = TrainConfig(run_dir=a.run_dir, profile=a.profile, minutes=a.minutes,
-                      batch_size=a.batch_size, iters=a.iters, lr=a.lr, max_steps=a.max_steps,
-                      sample=SampleConfig(height=a.height, width=a.width,
-                                          max_disparity=a.max_disparity,
-                                          sgbm_init_fraction=a.sgbm_init_fraction,
-                                          sgbm_low_fraction=a.sgbm_low_fraction,
-                                          near_gt_fraction=a.near_gt_fraction,
-                                          photometric=a.photometric),
-                      refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
-                      train_only=tuple(a.train_only),
-                      checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
-                      threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
-                      seed=a.seed)
+    try:
+        cfg = TrainConfig(run_dir=a.run_dir, profile=a.profile, minutes=a.minutes,
+                          batch_size=a.batch_size, iters=a.iters, lr=a.lr, max_steps=a.max_steps,
+                          sample=SampleConfig(height=a.height, width=a.width,
+                                              max_disparity=a.max_disparity,
+                                              sgbm_init_fraction=a.sgbm_init_fraction,
+                                              sgbm_low_fraction=a.sgbm_low_fraction,
+                                              near_gt_fraction=a.near_gt_fraction,
+                                              photometric=a.photometric),
+                          refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
+                          train_only=tuple(a.train_only),
+                          checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
+                          threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
+                          seed=a.seed)
+        trainer = Trainer(cfg)
+    except (ValueError, CheckpointError) as err:  # bad settings or checkpoint: no traceback
+        p.error(str(err))
     # SIGTERM (and SIGINT, also when a background shell ignores it) ends the run through the
     # loop's `finally`, which saves the checkpoint.
     def stop(signum: int, frame: object) -> None:
@@ -70,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     try:
-        Trainer(cfg).run()
+        trainer.run()
     except KeyboardInterrupt:
         print('stopped by signal; checkpoint saved', flush=True)
 

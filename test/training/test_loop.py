@@ -62,3 +62,16 @@ def test_train_only_leaves_the_other_modules_untouched(tmp_path):
 def test_train_only_rejects_unknown_modules(tmp_path):
     with pytest.raises(ValueError, match='unknown modules'):
         Trainer(_cfg(tmp_path, 1, train_only=('rru', 'decoder')))
+
+
+@pytest.mark.parametrize('bad', [['--train-only', 'decoder'], ['--near-gt-fraction', '0.9'],
+                                 ['--photometric', 'harsh']])
+def test_train_cli_reports_bad_settings_without_a_traceback(tmp_path, capsys, bad):
+    from orstereo_ros.train import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(['--run-dir', str(tmp_path), '--minutes', '0.01', *bad])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert 'error:' in err and 'Traceback' not in err
+    assert not (tmp_path / 'last.safetensors').exists()
