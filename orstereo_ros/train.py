@@ -1,18 +1,54 @@
 """Train ORStereo on rendered scenes: `python -m orstereo_ros.train --minutes 60`.
 
-Resumes from <run-dir>/last.safetensors when present. Never trains on ../shared/data.
+Resumes from <run-dir>/last.safetensors when present, with the recipe saved in
+<run-dir>/train_config.json: options given on the command line override it. Never trains on
+../shared/data.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
+from pathlib import Path
+from typing import Any
 
 from orstereo_ros.errors import CheckpointError
 from orstereo_ros.model.config import MODEL_PROFILES
 from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
 from orstereo_ros.training.data import SampleConfig
 from orstereo_ros.training.loop import TrainConfig, Trainer
+
+# Settings of one invocation or one machine: never taken from a saved run.
+NOT_RESUMED = frozenset({'run_dir', 'minutes', 'device', 'threads', 'workers', 'no_amp'})
+_UNSET = object()
+
+
+def saved_recipe(run_dir: Path) -> dict[str, Any]:
+    """The saved run's settings, keyed like the command-line options ({} for a new run)."""
+    path = run_dir / 'train_config.json'
+    if not (run_dir / 'last.safetensors').is_file() or not path.is_file():
+        return {}
+    saved = json.loads(path.read_text())
+    flat = {**saved, **saved.pop('sample', {})}
+    return {k: v for k, v in flat.items() if k not in NOT_RESUMED}
+
+
+def resolve_options(p: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse argv; options it leaves out come from the saved run, else from the defaults."""
+    defaults = vars(p.parse_args([]))
+    p.set_defaults(**dict.fromkeys(defaults, _UNSET))
+    a = p.parse_args(argv)
+    explicit = {k for k, v in vars(a).items() if v is not _UNSET}
+    run_dir = a.run_dir if 'run_dir' in explicit else defaults['run_dir']
+    saved = saved_recipe(Path(run_dir))
+    for k in set(defaults) - explicit:
+        setattr(a, k, saved.get(k, defaults[k]))
+    taken = sorted(set(saved) & (set(defaults) - explicit))
+    if taken:
+        print(f'resuming {run_dir} with its saved recipe ({len(taken)} settings from '
+              'train_config.json; options on the command line override them)', flush=True)
+    return a
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -49,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--device', default=d.device)
     p.add_argument('--no-amp', action='store_true', help='disable bf16 autocast on CUDA')
     p.add_argument('--seed', type=int, default=d.seed)
-    a = p.parse_args(argv)
+    a = resolve_options(p, argv)
     try:
         cfg = TrainConfig(run_dir=a.run_dir, profile=a.profile, minutes=a.minutes,
                           batch_size=a.batch_size, iters=a.iters, lr=a.lr, max_steps=a.max_steps,

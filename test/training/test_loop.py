@@ -75,3 +75,24 @@ def test_train_cli_reports_bad_settings_without_a_traceback(tmp_path, capsys, ba
     err = capsys.readouterr().err
     assert 'error:' in err and 'Traceback' not in err
     assert not (tmp_path / 'last.safetensors').exists()
+
+
+def test_train_cli_resumes_with_the_saved_recipe_unless_overridden(tmp_path, capsys):
+    from orstereo_ros.train import main
+
+    small = ['--height', '64', '--width', '96', '--max-disparity', '24', '--batch-size', '1',
+             '--iters', '2', '--workers', '0', '--threads', '1', '--device', 'cpu',
+             '--validate-every', '100']
+    main(['--run-dir', str(tmp_path), '--max-steps', '2', '--sgbm-init-fraction', '0.25',
+          '--photometric', 'mild', *small])
+    main(['--run-dir', str(tmp_path), '--max-steps', '3', '--device', 'cpu', '--workers', '0',
+          '--threads', '1'])  # the crop, batch and mix come from train_config.json
+    saved = json.loads((tmp_path / 'train_config.json').read_text())
+    assert saved['sample']['height'] == 64 and saved['sample']['sgbm_init_fraction'] == 0.25
+    assert saved['sample']['photometric'] == 'mild' and saved['batch_size'] == 1
+    assert saved['max_steps'] == 3 and 'saved recipe' in capsys.readouterr().out
+    assert load_checkpoint(tmp_path / 'last.safetensors')[1]['step'] == 3
+    main(['--run-dir', str(tmp_path), '--max-steps', '4', '--photometric', 'none', *small])
+    saved = json.loads((tmp_path / 'train_config.json').read_text())
+    assert saved['sample']['photometric'] == 'none'
+    assert saved['sample']['sgbm_init_fraction'] == 0.25
