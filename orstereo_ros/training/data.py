@@ -63,6 +63,13 @@ def warp_image_np(right: np.ndarray, disp: np.ndarray) -> np.ndarray:
                      borderValue=0)
 
 
+def random_disc(rng: np.random.Generator, h: int, w: int, r_lo: int, r_hi: int) -> np.ndarray:
+    """(h, w) bool disc at a random centre, radius drawn from [r_lo, r_hi)."""
+    cy, cx, r = rng.integers(0, h), rng.integers(0, w), int(rng.integers(r_lo, r_hi))
+    yy, xx = np.ogrid[:h, :w]
+    return (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
+
+
 def degraded_disparity(gt: np.ndarray, occ: np.ndarray, rng: np.random.Generator
                        ) -> tuple[np.ndarray, np.ndarray]:
     """Imitate an upsampled phase-1 estimate: blur by down/up-sampling, smooth error field,
@@ -74,10 +81,7 @@ def degraded_disparity(gt: np.ndarray, occ: np.ndarray, rng: np.random.Generator
     amp = rng.uniform(0.0, 0.03) * max(float(gt.max()), 10.0)
     d = d + amp * (value_noise(rng, h, w, scale=rng.uniform(16, 96)) * 2 - 1)
     for _ in range(int(rng.integers(0, 4))):
-        cy, cx = rng.integers(0, h), rng.integers(0, w)
-        r = int(rng.integers(4, max(5, min(h, w) // 6)))
-        yy, xx = np.ogrid[:h, :w]
-        blob = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
+        blob = random_disc(rng, h, w, 4, max(5, min(h, w) // 6))
         d = np.where(blob, d + rng.uniform(-0.15, 0.15) * max(float(gt.max()), 10.0), d)
     d = np.maximum(d, 0.0).astype(np.float32)
     o_small = cv2.resize(occ.astype(np.float32), (max(1, w // f), max(1, h // f)),
@@ -104,10 +108,8 @@ def near_gt_disparity(gt: np.ndarray, occ: np.ndarray, rng: np.random.Generator
     d = d + rng.uniform(0.0, 0.3) * (value_noise(rng, h, w, scale=rng.uniform(4, 32)) * 2 - 1)
     d = d + rng.normal(0.0, rng.uniform(0.0, 0.15), size=d.shape)
     o = occ.astype(np.float32)
-    yy, xx = np.ogrid[:h, :w]
     for _ in range(int(rng.integers(0, 7))):
-        cy, cx, r = rng.integers(0, h), rng.integers(0, w), int(rng.integers(2, 12))
-        blob = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
+        blob = random_disc(rng, h, w, 2, 12)
         d = np.where(blob, d + rng.choice([-1, 1]) * rng.uniform(2.0, 20.0), d)
         if rng.random() < 0.5:
             o = np.where(blob, 1.0, o)
