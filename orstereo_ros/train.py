@@ -75,9 +75,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--refine-fraction', type=float, default=d.refine_fraction)
     p.add_argument('--occluded-weight', type=float, default=d.occluded_weight,
                    help='weight of occluded pixels in the disparity losses')
+    p.add_argument('--final-l1', action='store_true',
+                   help='L1 instead of smooth-L1 on the final disparity (EPE is an L1 metric)')
     p.add_argument('--train-only', nargs='+', default=list(d.train_only), metavar='MODULE',
                    help='train only these modules (fe, bde, bme, context, rru, nlr); '
                         'the rest stay frozen')
+    p.add_argument('--init-from', default=d.init_from, metavar='CHECKPOINT',
+                   help='a new run starts from the weights of CHECKPOINT whose names and shapes '
+                        'match the profile (the rest start fresh); ignored on resume')
     p.add_argument('--checkpoint-minutes', type=float, default=d.checkpoint_minutes)
     p.add_argument('--validate-every', type=int, default=d.validate_every)
     p.add_argument('--threads', type=int, default=d.threads)
@@ -96,7 +101,8 @@ def main(argv: list[str] | None = None) -> None:
                                               near_gt_fraction=a.near_gt_fraction,
                                               photometric=a.photometric),
                           refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
-                          train_only=tuple(a.train_only),
+                          final_l1=a.final_l1,
+                          train_only=tuple(a.train_only), init_from=a.init_from,
                           checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
                           seed=a.seed)

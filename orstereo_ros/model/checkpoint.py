@@ -74,3 +74,14 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = 'cpu'
     except RuntimeError as err:
         raise CheckpointError(f'{path}: weights do not match the config: {err}') from err
     return model.to(map_location), info
+
+
+def load_matching_weights(model: ORStereo, path: str | Path) -> list[str]:
+    """Copy into model every tensor of the checkpoint whose name and shape match; return the
+    names of the model's tensors left as they were (a fine-tune whose architecture differs
+    in some modules starts those fresh)."""
+    _, tensors, _ = read_checkpoint(path)
+    own = model.state_dict()
+    matching = {k: v for k, v in tensors.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(matching, strict=False)
+    return sorted(set(own) - set(matching))

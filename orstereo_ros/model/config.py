@@ -25,6 +25,8 @@ class ModelConfig:
         corr_levels: feature levels used by the multi-level correlation.
         nlr_channels: channels of the NLR module G (level 0 and its encoder).
         nlr_eps: epsilon of P and Q (paper: 1e-6).
+        nlr_photometric: the NLR also sees the right image warped by D0 (our addition: the
+            paper's G sees the left image and D0 only, so it cannot check D0 photometrically).
     """
 
     fe_channels: tuple[int, int, int, int, int] = (8, 16, 24, 48, 64)
@@ -39,6 +41,7 @@ class ModelConfig:
     corr_levels: tuple[int, ...] = (1, 2, 3, 4)
     nlr_channels: int = 16
     nlr_eps: float = 1e-6
+    nlr_photometric: bool = False
 
     def __post_init__(self) -> None:
         if len(self.fe_channels) != 5 or min(self.fe_channels) < 1:
@@ -70,9 +73,10 @@ class ModelConfig:
 
 # Named profiles: 'small' trains on a 2-core CPU; 'base' is for GPUs.
 MODEL_PROFILES: dict[str, ModelConfig] = {
-    'small': ModelConfig(),
+    'small': ModelConfig(nlr_photometric=True),
     'base': ModelConfig(fe_channels=(16, 32, 48, 96, 128), bde_channels=32, bme_channels=64,
-                        hidden_dim=96, context_dim=64, motion_dim=96, nlr_channels=32),
+                        hidden_dim=96, context_dim=64, motion_dim=96, nlr_channels=32,
+                        nlr_photometric=True),
 }
 
 

@@ -80,7 +80,8 @@ class ORStereo(nn.Module):
         corr_channels = len(config.corr_levels) * (2 * config.corr_radius + 1)
         self.rru = RecurrentResidualUpdater(corr_channels, config.hidden_dim, config.context_dim,
                                             config.motion_dim)
-        self.nlr = NormalizedLocalRefinement(config.nlr_channels, config.nlr_eps)
+        self.nlr = NormalizedLocalRefinement(config.nlr_channels, config.nlr_eps,
+                                             config.nlr_photometric)
 
     @staticmethod
     def _check(*images: torch.Tensor) -> None:
@@ -108,7 +109,9 @@ class ORStereo(nn.Module):
         d_init0 = F.interpolate(d4, size=left.shape[-2:], mode='bilinear',
                                 align_corners=False) * 16.0
         o1 = F.interpolate(o4, size=fl[1].shape[-2:], mode='bilinear', align_corners=False)
-        out = self._update(left, fl, fr_warped, d_init0, o1, iters)
+        right_warped = warp_by_disparity(right, d_init0)[0] if self.config.nlr_photometric \
+            else None
+        out = self._update(left, fl, fr_warped, d_init0, o1, iters, right_warped)
         out.d4, out.o4 = d4, o4
         return out
 
@@ -119,10 +122,13 @@ class ORStereo(nn.Module):
         self._check(left, warped_right)
         fl, fw = self.fe(left), self.fe(warped_right)
         o1 = probability_to_logits(F.interpolate(occ_prob, size=fl[1].shape[-2:], mode='area'))
-        return self._update(left, fl, fw, d_init, o1, iters)
+        return self._update(left, fl, fw, d_init, o1, iters, warped_right)
 
     def _update(self, left: torch.Tensor, fl: list[torch.Tensor], fr_warped: list[torch.Tensor],
-                d_init0: torch.Tensor, occ: torch.Tensor, iters: int) -> ORStereoOutput:
+                d_init0: torch.Tensor, occ: torch.Tensor, iters: int,
+                right_warped: torch.Tensor | None) -> ORStereoOutput:
+        """RRU x iters from zero residual on d_init0, convex upsampling, NLR. right_warped is
+        the right image warped by d_init0 (used by a photometric NLR only)."""
         corr_fn = CorrelationLookup(fl, fr_warped, self.config.corr_levels,
                                     self.config.corr_radius)
         # Context and initial hidden state: computed once (constant reference, as in RAFT).
@@ -144,7 +150,11 @@ class ORStereo(nn.Module):
         d0 = d_init0 + up_residual
         occ0 = F.interpolate(occ, size=left.shape[-2:], mode='bilinear', align_corners=False)
         occ_prob0 = F.softmax(occ0, dim=1)[:, 1:]
-        disparity, _ = self.nlr(left, d0, occ_prob0)
+        # The right image warped by D0 = d_init0 + residual: warp the pre-warped image by the
+        # (small) residual, so nothing outside a phase-2 patch is needed.
+        warped0 = None if right_warped is None else warp_by_disparity(right_warped,
+                                                                      up_residual)[0]
+        disparity, _ = self.nlr(left, d0, occ_prob0, warped0)
         return ORStereoOutput(disparity=disparity, occlusion_logits=occ0, disparity_rru=d0,
                               d1_iterations=d1_iters, o1_iterations=o1_iters)
 

@@ -30,14 +30,17 @@ def discontinuity_weight(d_bar: torch.Tensor) -> torch.Tensor:
 
 
 class NormalizedLocalRefinement(nn.Module):
-    """(left image, D0, occlusion prob) at level 0 -> (D, R_D), D = D0 + R_D."""
+    """(left image, D0, occlusion prob[, right image warped by D0]) at level 0 -> (D, R_D),
+    D = D0 + R_D. With `photometric`, G also sees the warped right image through the same
+    feature layers, so it can tell where D0 does not match."""
 
-    def __init__(self, channels: int, eps: float) -> None:
+    def __init__(self, channels: int, eps: float, photometric: bool = False) -> None:
         super().__init__()
         c = channels
         self.eps = eps
+        self.photometric = photometric
         self.features = nn.Sequential(conv(3, c), conv(c, c))  # F^Re, its own left features
-        self.enc0 = conv(c + 2, c)
+        self.enc0 = conv((2 * c if photometric else c) + 2, c)
         self.enc1 = nn.Sequential(conv(c, 2 * c, stride=2), conv(2 * c, 2 * c))
         self.enc2 = nn.Sequential(conv(2 * c, 2 * c, stride=2), conv(2 * c, 2 * c))
         self.dec1 = conv(4 * c, 2 * c)
@@ -47,10 +50,15 @@ class NormalizedLocalRefinement(nn.Module):
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
-    def forward(self, left: torch.Tensor, d0: torch.Tensor, occ_prob: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, left: torch.Tensor, d0: torch.Tensor, occ_prob: torch.Tensor,
+                warped_right: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         d_bar, _, s = normalize_disparity(d0, self.eps)
-        x0 = self.enc0(torch.cat([self.features(left - 0.5), d_bar, occ_prob], dim=1))
+        inputs = [self.features(left - 0.5), d_bar, occ_prob]
+        if self.photometric:
+            if warped_right is None:
+                raise ValueError('a photometric NLR needs the right image warped by D0')
+            inputs.insert(1, self.features(warped_right - 0.5))
+        x0 = self.enc0(torch.cat(inputs, dim=1))
         x1 = self.enc1(x0)
         x2 = self.enc2(x1)
         y1 = self.dec1(torch.cat([x1, F.interpolate(x2, size=x1.shape[-2:], mode='bilinear',

@@ -34,7 +34,11 @@ except ImportError:  # a bare GPU image may lack tqdm: train without a progress 
             print(text, flush=True)
 
 from orstereo_ros.errors import CheckpointError
-from orstereo_ros.model.checkpoint import load_checkpoint, save_checkpoint
+from orstereo_ros.model.checkpoint import (
+    load_checkpoint,
+    load_matching_weights,
+    save_checkpoint,
+)
 from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
@@ -58,7 +62,9 @@ class TrainConfig:
     max_steps: int = 200_000
     refine_fraction: float = 0.5  # share of steps in refine (phase-2-style) mode
     occluded_weight: float = 1.0  # weight of occluded pixels in the disparity losses
+    final_l1: bool = False  # L1 instead of smooth-L1 on the final disparity
     train_only: tuple[str, ...] = ()  # top-level modules to train (empty: all); rest frozen
+    init_from: str = ''  # a new run starts from this checkpoint's matching weights
     minutes: float = 60.0  # wall-time budget of this invocation
     checkpoint_minutes: float = 5.0
     validate_every: int = 500
@@ -123,9 +129,14 @@ class Trainer:
             self.seconds = float(info.get('train_seconds', 0.0))
         else:
             torch.manual_seed(cfg.seed)
-            self.model = build_model(cfg.profile).to(self.device)
+            self.model = build_model(cfg.profile)
+            if cfg.init_from:
+                fresh = load_matching_weights(self.model, cfg.init_from)
+                print(f'initialised from {cfg.init_from}; fresh: {fresh or "none"}', flush=True)
+            self.model.to(self.device)
         self.params = self._trainable_parameters()
-        self.loss_weights = LossWeights(occluded_d=cfg.occluded_weight)
+        self.loss_weights = LossWeights(occluded_d=cfg.occluded_weight,
+                                        final_l1=cfg.final_l1)
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if self.state_path.is_file() and self.step:
             try:

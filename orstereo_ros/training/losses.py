@@ -1,4 +1,9 @@
-"""Training losses of eq. (3): smooth-L1 on D4, D1^(i), D; cross-entropy on O, O1^(i)."""
+"""Training losses of eq. (3): smooth-L1 on D4, D1^(i), D; cross-entropy on O, O1^(i).
+
+Optionally (ours) the final D term is plain L1: EPE is an L1 metric, and smooth-L1 gives
+sub-pixel errors a gradient that shrinks with them, which matters when refining an estimate
+that is already close.
+"""
 
 from __future__ import annotations
 
@@ -23,13 +28,15 @@ class LossWeights:
     gamma_d: float = 0.8
     gamma_o: float = 0.8
     occluded_d: float = 1.0  # weight of occluded pixels in the D1 and D terms (ours)
+    final_l1: bool = False  # the D term is L1 instead of smooth-L1 (ours)
 
 
-def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
-                     ) -> torch.Tensor:
-    """Mean smooth-L1 over mask (B,1,H,W, bool or per-pixel weights); 0 when it is empty."""
+def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+                     beta: float = 1.0) -> torch.Tensor:
+    """Mean smooth-L1 over mask (B,1,H,W, bool or per-pixel weights); 0 when it is empty.
+    beta=0 is plain L1."""
     m = mask.to(pred.dtype)
-    loss = F.smooth_l1_loss(pred, torch.nan_to_num(target), reduction='none') * m
+    loss = F.smooth_l1_loss(pred, torch.nan_to_num(target), reduction='none', beta=beta) * m
     return loss.sum() / m.sum().clamp_min(1.0)
 
 
@@ -91,7 +98,8 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
             weights.gamma_o ** (n - i + 1) * masked_cross_entropy(o, o1_t, ov1)
             for i, o in enumerate(out.o1_iterations, start=1))
     terms['d'] = weights.d * masked_smooth_l1(
-        out.disparity, disp_gt, _occlusion_weighted(valid, occluded, weights.occluded_d))
+        out.disparity, disp_gt, _occlusion_weighted(valid, occluded, weights.occluded_d),
+        beta=0.0 if weights.final_l1 else 1.0)
     total = sum(terms.values())
     log = {k: float(v.detach()) for k, v in terms.items()}
     log['total'] = float(total.detach())

@@ -56,3 +56,23 @@ def test_file_that_is_not_an_orstereo_checkpoint_raises(tmp_path):
     save_file({'a': torch.zeros(2)}, str(path))
     with pytest.raises(CheckpointError, match='not an orstereo checkpoint'):
         load_checkpoint(path)
+
+
+def test_configs_saved_before_the_photometric_nlr_read_as_without_it():
+    data = ModelConfig().to_dict()
+    del data['nlr_photometric']
+    assert ModelConfig.from_dict(data).nlr_photometric is False
+
+
+def test_matching_weights_load_and_a_changed_module_starts_fresh(tmp_path):
+    from orstereo_ros.model.checkpoint import load_matching_weights
+
+    torch.manual_seed(5)
+    source = ORStereo(ModelConfig(nlr_photometric=False))
+    path = tmp_path / 'old.safetensors'
+    save_checkpoint(path, source)
+    target = ORStereo(ModelConfig(nlr_photometric=True))
+    fresh = load_matching_weights(target, path)
+    assert fresh == ['nlr.enc0.0.weight']  # its input grew by the warped-right features
+    own, old = target.state_dict(), source.state_dict()
+    assert all(torch.equal(own[k], old[k]) for k in own if k not in fresh)

@@ -144,3 +144,36 @@ def test_model_config_rejects_bad_values():
         ModelConfig(bde_max_disparity=100)
     with pytest.raises(ValueError, match='unknown model config keys'):
         ModelConfig.from_dict({'nope': 1})
+
+
+def test_photometric_nlr_uses_the_warped_right_image_and_keeps_the_invariance():
+    torch.manual_seed(3)
+    nlr = NormalizedLocalRefinement(8, 1e-6, photometric=True).eval()
+    torch.nn.init.normal_(nlr.head.weight, std=0.1)
+    left, warped = torch.rand(1, 3, 32, 32), torch.rand(1, 3, 32, 32)
+    d0 = torch.rand(1, 1, 32, 32) * 10 + 5
+    occ = torch.rand(1, 1, 32, 32)
+    with torch.no_grad():
+        _, r = nlr(left, d0, occ, warped)
+        _, r_other = nlr(left, d0, occ, torch.rand(1, 3, 32, 32))
+        _, r_scaled = nlr(left, 7.0 * d0 + 100.0, occ, warped)
+    assert float((r - r_other).abs().mean()) > 1e-3  # it looks at the right image
+    np.testing.assert_allclose(r_scaled.numpy(), 7.0 * r.numpy(), rtol=1e-3, atol=1e-5)
+    with pytest.raises(ValueError, match='warped by D0'):
+        nlr(left, d0, occ)
+
+
+def test_refine_hands_the_nlr_the_pre_warped_right_image_when_the_residual_is_zero():
+    torch.manual_seed(4)
+    model = build_model('small').eval()
+    assert model.config.nlr_photometric
+    for p in model.rru.heads[-1].parameters():  # R_D = 0 (and R_O = 0.5) at every step
+        torch.nn.init.zeros_(p)
+    seen = {}
+    model.nlr.register_forward_hook(lambda m, args, out: seen.update(args=args))
+    left, warped = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
+    d_init = torch.full((1, 1, 64, 96), 7.0)
+    with torch.no_grad():
+        out = model.refine(left, warped, d_init, torch.zeros(1, 1, 64, 96), iters=2)
+    assert torch.allclose(out.disparity_rru, d_init)
+    assert float((seen['args'][3] - warped).abs().max()) < 1e-4

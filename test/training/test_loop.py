@@ -59,6 +59,24 @@ def test_train_only_leaves_the_other_modules_untouched(tmp_path):
     assert changed == {'rru', 'nlr'}
 
 
+def test_a_new_run_can_start_from_another_checkpoints_weights(tmp_path):
+    from orstereo_ros.model.checkpoint import save_checkpoint
+    from orstereo_ros.model.config import ModelConfig
+    from orstereo_ros.model.orstereo import ORStereo
+
+    torch.manual_seed(6)
+    source = ORStereo(ModelConfig(nlr_photometric=False))
+    save_checkpoint(tmp_path / 'src.safetensors', source)
+    trainer = Trainer(_cfg(tmp_path / 'run', 1, init_from=str(tmp_path / 'src.safetensors'),
+                           train_only=('nlr',), refine_fraction=1.0))
+    assert trainer.step == 0 and trainer.model.config.nlr_photometric
+    old, own = source.state_dict(), trainer.model.state_dict()
+    assert all(torch.equal(own[k], old[k]) for k in own if not k.startswith('nlr.enc0'))
+    trainer.run()
+    after = load_checkpoint(tmp_path / 'run' / 'last.safetensors')[0].state_dict()
+    assert all(torch.equal(after[k], old[k]) for k in after if not k.startswith('nlr.'))
+
+
 def test_train_only_rejects_unknown_modules(tmp_path):
     with pytest.raises(ValueError, match='unknown modules'):
         Trainer(_cfg(tmp_path, 1, train_only=('rru', 'decoder')))

@@ -38,3 +38,15 @@ def test_occluded_weight_scales_between_the_extremes():
     d = [orstereo_loss(_refine_output(pred), gt, valid, occluded, LossWeights(occluded_d=w))[1]
          ['d'] for w in (0.0, 0.2, 1.0)]
     assert d[0] == pytest.approx(d[1]) == pytest.approx(d[2])  # a mean: the weight cancels
+
+
+def test_final_l1_is_the_mean_absolute_error_on_the_final_disparity_only():
+    gt = torch.zeros(1, 1, 8, 8)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    occluded = torch.zeros_like(valid)
+    pred = torch.full_like(gt, 0.5)  # a sub-pixel error: smooth-L1 gives 0.5 * 0.5**2
+    _, smooth = orstereo_loss(_refine_output(pred), gt, valid, occluded)
+    _, l1 = orstereo_loss(_refine_output(pred), gt, valid, occluded, LossWeights(final_l1=True))
+    assert smooth['d'] == pytest.approx(2.0 * 0.125)
+    assert l1['d'] == pytest.approx(2.0 * 0.5)
+    assert l1['d1'] == pytest.approx(smooth['d1'])  # the RRU terms stay smooth-L1
