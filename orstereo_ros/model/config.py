@@ -27,6 +27,9 @@ class ModelConfig:
         nlr_eps: epsilon of P and Q (paper: 1e-6).
         nlr_photometric: the NLR also sees the right image warped by D0 (our addition: the
             paper's G sees the left image and D0 only, so it cannot check D0 photometrically).
+        nlr_gated: the NLR also predicts where D0 is wrong, a gate g in (0, 1), and applies
+            D = D0 + g R_D (ours, after "Detect, Replace, Refine", Gidaris & Komodakis 2017);
+            the gate is trained to flag pixels of D0 more than 1 px off.
     """
 
     fe_channels: tuple[int, int, int, int, int] = (8, 16, 24, 48, 64)
@@ -42,6 +45,7 @@ class ModelConfig:
     nlr_channels: int = 16
     nlr_eps: float = 1e-6
     nlr_photometric: bool = False
+    nlr_gated: bool = False
 
     def __post_init__(self) -> None:
         if len(self.fe_channels) != 5 or min(self.fe_channels) < 1:

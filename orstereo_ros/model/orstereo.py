@@ -42,6 +42,7 @@ class ORStereoOutput:
         o1_iterations: per RRU iteration, (B, 2, H/2, W/2) occlusion logits.
         d4: (B, 1, H/16, W/16) BDE disparity, level-4 pixels (phase 1 only, else None).
         o4: (B, 2, H/16, W/16) BME occlusion logits (phase 1 only, else None).
+        nlr_gate_logits: (B, 1, H, W) a gated NLR's logits that D0 is wrong, else None.
     """
 
     disparity: torch.Tensor
@@ -51,6 +52,7 @@ class ORStereoOutput:
     o1_iterations: list[torch.Tensor] = field(default_factory=list)
     d4: torch.Tensor | None = None
     o4: torch.Tensor | None = None
+    nlr_gate_logits: torch.Tensor | None = None
 
     @property
     def occlusion_prob(self) -> torch.Tensor:
@@ -81,7 +83,7 @@ class ORStereo(nn.Module):
         self.rru = RecurrentResidualUpdater(corr_channels, config.hidden_dim, config.context_dim,
                                             config.motion_dim)
         self.nlr = NormalizedLocalRefinement(config.nlr_channels, config.nlr_eps,
-                                             config.nlr_photometric)
+                                             config.nlr_photometric, config.nlr_gated)
 
     @staticmethod
     def _check(*images: torch.Tensor) -> None:
@@ -154,9 +156,10 @@ class ORStereo(nn.Module):
         # (small) residual, so nothing outside a phase-2 patch is needed.
         warped0 = None if right_warped is None else warp_by_disparity(right_warped,
                                                                       up_residual)[0]
-        disparity, _ = self.nlr(left, d0, occ_prob0, warped0)
+        disparity, _, gate_logits = self.nlr(left, d0, occ_prob0, warped0)
         return ORStereoOutput(disparity=disparity, occlusion_logits=occ0, disparity_rru=d0,
-                              d1_iterations=d1_iters, o1_iterations=o1_iters)
+                              d1_iterations=d1_iters, o1_iterations=o1_iters,
+                              nlr_gate_logits=gate_logits)
 
 
 def build_model(profile_or_config: str | ModelConfig) -> ORStereo:

@@ -30,28 +30,32 @@ def discontinuity_weight(d_bar: torch.Tensor) -> torch.Tensor:
 
 
 class NormalizedLocalRefinement(nn.Module):
-    """(left image, D0, occlusion prob[, right image warped by D0]) at level 0 -> (D, R_D),
-    D = D0 + R_D. With `photometric`, G also sees the warped right image through the same
-    feature layers, so it can tell where D0 does not match."""
+    """(left image, D0, occlusion prob[, right image warped by D0]) at level 0 -> (D, R_D,
+    gate logits or None), D = D0 + R_D. With `photometric`, G also sees the warped right
+    image through the same feature layers, so it can tell where D0 does not match. With
+    `gated`, G also predicts where D0 is wrong, g = sigmoid(gate logits), and R_D = g Q(R̄)."""
 
-    def __init__(self, channels: int, eps: float, photometric: bool = False) -> None:
+    def __init__(self, channels: int, eps: float, photometric: bool = False,
+                 gated: bool = False) -> None:
         super().__init__()
         c = channels
         self.eps = eps
         self.photometric = photometric
+        self.gated = gated
         self.features = nn.Sequential(conv(3, c), conv(c, c))  # F^Re, its own left features
         self.enc0 = conv((2 * c if photometric else c) + 2, c)
         self.enc1 = nn.Sequential(conv(c, 2 * c, stride=2), conv(2 * c, 2 * c))
         self.enc2 = nn.Sequential(conv(2 * c, 2 * c, stride=2), conv(2 * c, 2 * c))
         self.dec1 = conv(4 * c, 2 * c)
         self.dec0 = conv(3 * c, c)
-        self.head = nn.Conv2d(c, 1, 3, padding=1)
+        self.head = nn.Conv2d(c, 2 if gated else 1, 3, padding=1)
         # Zero-initialised output: an untrained NLR passes D0 through unchanged (do no harm).
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
     def forward(self, left: torch.Tensor, d0: torch.Tensor, occ_prob: torch.Tensor,
-                warped_right: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                warped_right: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         d_bar, _, s = normalize_disparity(d0, self.eps)
         inputs = [self.features(left - 0.5), d_bar, occ_prob]
         if self.photometric:
@@ -65,6 +69,11 @@ class NormalizedLocalRefinement(nn.Module):
                                                     align_corners=False)], dim=1))
         y0 = self.dec0(torch.cat([x0, F.interpolate(y1, size=x0.shape[-2:], mode='bilinear',
                                                     align_corners=False)], dim=1))
-        r_bar = self.head(y0) * discontinuity_weight(d_bar)
+        head = self.head(y0)
+        r_bar = head[:, :1] * discontinuity_weight(d_bar)
         r_d = denormalize_residual(r_bar, s, self.eps)
-        return d0 + r_d, r_d
+        gate_logits = None
+        if self.gated:
+            gate_logits = head[:, 1:]
+            r_d = torch.sigmoid(gate_logits) * r_d
+        return d0 + r_d, r_d, gate_logits

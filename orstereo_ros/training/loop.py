@@ -43,8 +43,9 @@ from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
 
-LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'epe',
+LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'gate', 'epe',
               'grad_norm')
+VAL_FIELDS = ('val-full-epe', 'val-refine-epe', 'val-init-epe')
 
 
 @dataclass
@@ -96,7 +97,7 @@ def validate(model: ORStereo, samples: list[dict[str, torch.Tensor]], device: to
              iters: int) -> dict[str, float]:
     """Mean EPE of both modes on the fixed validation set (and of the initial estimates)."""
     model.eval()
-    res: dict[str, list[float]] = {'val-full-epe': [], 'val-refine-epe': [], 'val-init-epe': []}
+    res: dict[str, list[float]] = {k: [] for k in VAL_FIELDS}
     for s in samples:
         b = {k: v[None].to(device) for k, v in s.items()}
         m = b['valid'].float()
@@ -179,9 +180,12 @@ class Trainer:
         val = validation_set(cfg.sample)
         log_path = self.run_dir / 'log.csv'
         new_log = not log_path.is_file()
+        fields = LOG_FIELDS + VAL_FIELDS
+        if not new_log:  # append in the columns the log already has (older logs have fewer)
+            with log_path.open(newline='') as f:
+                fields = tuple(next(csv.reader(f), fields))
         log_file = log_path.open('a', newline='')
-        writer = csv.DictWriter(log_file, fieldnames=LOG_FIELDS + ('val-full-epe',
-                                'val-refine-epe', 'val-init-epe'), extrasaction='ignore')
+        writer = csv.DictWriter(log_file, fieldnames=fields, extrasaction='ignore')
         if new_log:
             writer.writeheader()
         print(f'model {cfg.profile}: {count_parameters(self.model)} parameters, device '
@@ -218,8 +222,7 @@ class Trainer:
                 if self.step % cfg.validate_every == 0:
                     row.update(validate(self.model, val, self.device, cfg.iters))
                     tqdm.write(f'step {self.step}: ' + ', '.join(
-                        f'{k}={row[k]:.3f}' for k in ('val-full-epe', 'val-refine-epe',
-                                                       'val-init-epe')))
+                        f'{k}={row[k]:.3f}' for k in VAL_FIELDS))
                 writer.writerow(row)
                 bar.n = int(time.time() - t_start)
                 bar.set_postfix(step=self.step, epe=f'{terms["epe"]:.2f}', mode=mode[0])

@@ -1,4 +1,5 @@
-"""Training losses of eq. (3): smooth-L1 on D4, D1^(i), D; cross-entropy on O, O1^(i).
+"""Training losses of eq. (3): smooth-L1 on D4, D1^(i), D; cross-entropy on O, O1^(i);
+and, for a gated NLR (ours), cross-entropy of its gate against "D0 is over 1 px off".
 
 Optionally (ours) the final D term is plain L1: EPE is an L1 metric, and smooth-L1 gives
 sub-pixel errors a gradient that shrinks with them, which matters when refining an estimate
@@ -29,6 +30,8 @@ class LossWeights:
     gamma_o: float = 0.8
     occluded_d: float = 1.0  # weight of occluded pixels in the D1 and D terms (ours)
     final_l1: bool = False  # the D term is L1 instead of smooth-L1 (ours)
+    gate: float = 1.0  # a gated NLR's cross-entropy on where D0 is wrong (ours)
+    gate_threshold: float = 1.0  # px: D0 further than this from GT is wrong
 
 
 def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
@@ -100,6 +103,13 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
     terms['d'] = weights.d * masked_smooth_l1(
         out.disparity, disp_gt, _occlusion_weighted(valid, occluded, weights.occluded_d),
         beta=0.0 if weights.final_l1 else 1.0)
+    if out.nlr_gate_logits is not None:
+        wrong = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs() \
+            > weights.gate_threshold
+        m = valid.to(out.nlr_gate_logits.dtype)
+        bce = F.binary_cross_entropy_with_logits(out.nlr_gate_logits.float(), wrong.float(),
+                                                 reduction='none') * m
+        terms['gate'] = weights.gate * bce.sum() / m.sum().clamp_min(1.0)
     total = sum(terms.values())
     log = {k: float(v.detach()) for k, v in terms.items()}
     log['total'] = float(total.detach())

@@ -125,8 +125,8 @@ def test_nlr_residual_follows_scale_and_shift_of_the_input_disparity():
     d0 = torch.rand(1, 1, 32, 32) * 10 + 5
     occ = torch.rand(1, 1, 32, 32)
     with torch.no_grad():
-        _, r = nlr(left, d0, occ)
-        _, r_scaled = nlr(left, 7.0 * d0 + 100.0, occ)
+        _, r, _ = nlr(left, d0, occ)
+        _, r_scaled, _ = nlr(left, 7.0 * d0 + 100.0, occ)
     assert float(r.abs().mean()) > 0
     np.testing.assert_allclose(r_scaled.numpy(), 7.0 * r.numpy(), rtol=1e-3, atol=1e-5)
 
@@ -135,8 +135,8 @@ def test_untrained_nlr_passes_the_disparity_through():
     nlr = NormalizedLocalRefinement(8, 1e-6).eval()
     d0 = torch.rand(1, 1, 32, 32) * 10 + 5
     with torch.no_grad():
-        d, r = nlr(torch.rand(1, 3, 32, 32), d0, torch.rand(1, 1, 32, 32))
-    assert torch.equal(d, d0) and float(r.abs().max()) == 0.0
+        d, r, gate = nlr(torch.rand(1, 3, 32, 32), d0, torch.rand(1, 1, 32, 32))
+    assert torch.equal(d, d0) and float(r.abs().max()) == 0.0 and gate is None
 
 
 def test_model_config_rejects_bad_values():
@@ -154,9 +154,9 @@ def test_photometric_nlr_uses_the_warped_right_image_and_keeps_the_invariance():
     d0 = torch.rand(1, 1, 32, 32) * 10 + 5
     occ = torch.rand(1, 1, 32, 32)
     with torch.no_grad():
-        _, r = nlr(left, d0, occ, warped)
-        _, r_other = nlr(left, d0, occ, torch.rand(1, 3, 32, 32))
-        _, r_scaled = nlr(left, 7.0 * d0 + 100.0, occ, warped)
+        _, r, _ = nlr(left, d0, occ, warped)
+        _, r_other, _ = nlr(left, d0, occ, torch.rand(1, 3, 32, 32))
+        _, r_scaled, _ = nlr(left, 7.0 * d0 + 100.0, occ, warped)
     assert float((r - r_other).abs().mean()) > 1e-3  # it looks at the right image
     np.testing.assert_allclose(r_scaled.numpy(), 7.0 * r.numpy(), rtol=1e-3, atol=1e-5)
     with pytest.raises(ValueError, match='warped by D0'):
@@ -177,3 +177,22 @@ def test_refine_hands_the_nlr_the_pre_warped_right_image_when_the_residual_is_ze
         out = model.refine(left, warped, d_init, torch.zeros(1, 1, 64, 96), iters=2)
     assert torch.allclose(out.disparity_rru, d_init)
     assert float((seen['args'][3] - warped).abs().max()) < 1e-4
+
+
+def test_gated_nlr_scales_the_residual_by_its_gate():
+    torch.manual_seed(7)
+    gated = NormalizedLocalRefinement(8, 1e-6, photometric=True, gated=True).eval()
+    torch.nn.init.normal_(gated.head.weight, std=0.1)
+    plain = NormalizedLocalRefinement(8, 1e-6, photometric=True).eval()
+    state = gated.state_dict()
+    state['head.weight'], state['head.bias'] = state['head.weight'][:1], state['head.bias'][:1]
+    plain.load_state_dict(state)
+    left, warped = torch.rand(1, 3, 32, 32), torch.rand(1, 3, 32, 32)
+    d0, occ = torch.rand(1, 1, 32, 32) * 10 + 5, torch.rand(1, 1, 32, 32)
+    with torch.no_grad():
+        d, r, logits = gated(left, d0, occ, warped)
+        _, r_plain, none = plain(left, d0, occ, warped)
+    assert none is None and logits.shape == (1, 1, 32, 32)
+    assert float(logits.std()) > 0  # a per-pixel gate
+    torch.testing.assert_close(r, torch.sigmoid(logits) * r_plain)
+    torch.testing.assert_close(d, d0 + r)

@@ -40,6 +40,24 @@ def test_train_logs_every_step_and_resumes_from_the_checkpoint(tmp_path):
     assert load_checkpoint(tmp_path / 'last.safetensors')[1]['step'] == 5
 
 
+def test_resuming_appends_in_the_columns_of_an_older_log(tmp_path):
+    Trainer(_cfg(tmp_path, 1)).run()
+    log = tmp_path / 'log.csv'
+    lines = log.read_text().splitlines()
+    old = [c for c in lines[0].split(',') if c != 'gate']  # a log from before the gate term
+    rows = list(csv.DictReader(lines))
+    with log.open('w', newline='') as f:
+        writer = csv.DictWriter(f, fieldnames=old, extrasaction='ignore')
+        writer.writeheader()
+        writer.writerows(rows)
+    Trainer(_cfg(tmp_path, 2)).run()
+    with log.open() as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        widths = {len(r) for r in reader}
+    assert header == old and widths == {len(old)}
+
+
 def test_lr_warms_up_then_decays_to_five_percent():
     cfg = TrainConfig(lr=1e-3, warmup_steps=10, max_steps=110)
     assert lr_at(0, cfg) == pytest.approx(1e-4)

@@ -50,3 +50,22 @@ def test_final_l1_is_the_mean_absolute_error_on_the_final_disparity_only():
     assert smooth['d'] == pytest.approx(2.0 * 0.125)
     assert l1['d'] == pytest.approx(2.0 * 0.5)
     assert l1['d1'] == pytest.approx(smooth['d1'])  # the RRU terms stay smooth-L1
+
+
+def test_gate_term_is_low_only_when_the_gate_flags_the_wrong_pixels_of_d0():
+    gt = torch.zeros(1, 1, 8, 8)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    d0 = gt.clone()
+    d0[..., :, :2] = 5.0  # D0 is wrong on the two left columns only
+    wrong = torch.zeros_like(gt)
+    wrong[..., :, :2] = 1.0
+    out = _refine_output(gt.clone())
+    out.disparity_rru = d0
+    terms = {}
+    for name, logits in (('right', 20 * (2 * wrong - 1)), ('inverted', 20 * (1 - 2 * wrong))):
+        out.nlr_gate_logits = logits
+        terms[name] = orstereo_loss(out, gt, valid, torch.zeros_like(valid))[1]['gate']
+    assert terms['right'] < 1e-6
+    assert terms['inverted'] == pytest.approx(20.0, rel=1e-3)  # weight 1 x 20 nats per pixel
+    out.nlr_gate_logits = None
+    assert 'gate' not in orstereo_loss(out, gt, valid, torch.zeros_like(valid))[1]
