@@ -77,10 +77,10 @@ class ModelConfig:
 
 # Named profiles: 'small' trains on a 2-core CPU; 'base' is for GPUs.
 MODEL_PROFILES: dict[str, ModelConfig] = {
-    'small': ModelConfig(nlr_photometric=True),
+    'small': ModelConfig(nlr_photometric=True, nlr_gated=True),
     'base': ModelConfig(fe_channels=(16, 32, 48, 96, 128), bde_channels=32, bme_channels=64,
                         hidden_dim=96, context_dim=64, motion_dim=96, nlr_channels=32,
-                        nlr_photometric=True),
+                        nlr_photometric=True, nlr_gated=True),
 }
 
 

@@ -89,7 +89,8 @@ def test_a_new_run_can_start_from_another_checkpoints_weights(tmp_path):
                            train_only=('nlr',), refine_fraction=1.0))
     assert trainer.step == 0 and trainer.model.config.nlr_photometric
     old, own = source.state_dict(), trainer.model.state_dict()
-    assert all(torch.equal(own[k], old[k]) for k in own if not k.startswith('nlr.enc0'))
+    fresh = ('nlr.enc0.', 'nlr.head.')  # new inputs (warped right) and outputs (the gate)
+    assert all(torch.equal(own[k], old[k]) for k in own if not k.startswith(fresh))
     trainer.run()
     after = load_checkpoint(tmp_path / 'run' / 'last.safetensors')[0].state_dict()
     assert all(torch.equal(after[k], old[k]) for k in after if not k.startswith('nlr.'))
