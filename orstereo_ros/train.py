@@ -69,6 +69,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="refine-mode samples that start from GT with a good matcher's errors")
     p.add_argument('--photometric', default=SampleConfig.photometric,
                    choices=sorted(PHOTOMETRIC_PRESETS), help='photometric augmentation preset')
+    p.add_argument('--max-sgbm-bad2', type=float, default=SampleConfig.max_sgbm_bad2,
+                   help='skip pairs where SGBM has more bad-2 (%%) than this (20: textured only)')
     p.add_argument('--iters', type=int, default=d.iters, help='RRU iterations (paper: 4)')
     p.add_argument('--lr', type=float, default=d.lr)
     p.add_argument('--max-steps', type=int, default=d.max_steps, help='length of the lr schedule')
@@ -99,7 +101,8 @@ def main(argv: list[str] | None = None) -> None:
                                               sgbm_init_fraction=a.sgbm_init_fraction,
                                               sgbm_low_fraction=a.sgbm_low_fraction,
                                               near_gt_fraction=a.near_gt_fraction,
-                                              photometric=a.photometric),
+                                              photometric=a.photometric,
+                                              max_sgbm_bad2=a.max_sgbm_bad2),
                           refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
                           final_l1=a.final_l1,
                           train_only=tuple(a.train_only), init_from=a.init_from,

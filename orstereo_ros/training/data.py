@@ -33,7 +33,9 @@ class SampleConfig:
     sgbm_init_fraction of the samples start from full-resolution SGBM, sgbm_low_fraction
     from upsampled low-resolution SGBM, near_gt_fraction from a near-GT estimate with a good
     matcher's errors, the rest from a degraded GT. photometric names a preset of
-    synth.photometric ('full', 'mild', 'none').
+    synth.photometric ('full', 'mild', 'none'). Pairs where full-resolution SGBM has more
+    than max_sgbm_bad2 % bad-2 (non-occluded) are skipped: at 20 the refinement trains only
+    on pairs SGBM handles, as it does the real scenes, not on flat, untextured layers.
     """
 
     height: int = 256
@@ -43,6 +45,7 @@ class SampleConfig:
     sgbm_low_fraction: float = 0.3
     near_gt_fraction: float = 0.0
     photometric: str = 'full'
+    max_sgbm_bad2: float = 100.0
 
     def __post_init__(self) -> None:
         fractions = (self.sgbm_init_fraction, self.sgbm_low_fraction, self.near_gt_fraction)
@@ -52,6 +55,8 @@ class SampleConfig:
         if self.photometric not in PHOTOMETRIC_PRESETS:
             raise ValueError(f'photometric must be one of {sorted(PHOTOMETRIC_PRESETS)}, got '
                              f'{self.photometric!r}')
+        if not 0 < self.max_sgbm_bad2 <= 100:
+            raise ValueError(f'max_sgbm_bad2 must be in (0, 100], got {self.max_sgbm_bad2}')
 
 
 def warp_image_np(right: np.ndarray, disp: np.ndarray) -> np.ndarray:
@@ -134,14 +139,26 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, fa
     return d.astype(np.float32), o
 
 
-def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor]:
-    """Render one pair and its refine-mode inputs; tensors (C, H, W)."""
+def sgbm_bad2(d: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
+    """Percentage of mask pixels more than 2 px off (100 for an empty mask)."""
+    return float((np.abs(d - gt)[mask] > 2.0).mean() * 100.0) if mask.any() else 100.0
+
+
+def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor] | None:
+    """Render one pair and its refine-mode inputs; tensors (C, H, W). None when the pair
+    fails cfg.max_sgbm_bad2."""
     rng = np.random.default_rng(seed + 7)
     pair = render_pair(seed, cfg.height, cfg.width, cfg.max_disparity,
                        RenderConfig(photometric=PHOTOMETRIC_PRESETS[cfg.photometric]))
+    full_sgbm = None
+    if cfg.max_sgbm_bad2 < 100:
+        full_sgbm = sgbm_disparity(pair.left, pair.right, pair.max_disparity)
+        noc = pair.valid & ~pair.occlusion
+        if sgbm_bad2(full_sgbm[0], pair.disp_left, noc) > cfg.max_sgbm_bad2:
+            return None
     u = rng.random()
     if u < cfg.sgbm_init_fraction:
-        d_init, o_init = sgbm_disparity(pair.left, pair.right, pair.max_disparity)
+        d_init, o_init = full_sgbm or sgbm_disparity(pair.left, pair.right, pair.max_disparity)
     elif u < cfg.sgbm_init_fraction + cfg.sgbm_low_fraction:
         factor = int(rng.choice([2, 4]))
         d_init, o_init = sgbm_disparity(pair.left, pair.right, pair.max_disparity, factor)
@@ -177,10 +194,20 @@ class SyntheticStream(IterableDataset):
         wid, nw = (info.id, info.num_workers) if info else (0, 1)
         i = self.start_index + wid
         while True:
-            yield make_sample(self.base_seed + i, self.cfg)
+            sample = make_sample(self.base_seed + i, self.cfg)
+            if sample is not None:
+                yield sample
             i += nw
 
 
 def validation_set(cfg: SampleConfig, count: int = 8) -> list[dict[str, torch.Tensor]]:
-    """A fixed validation set rendered once by seed, so curves compare across runs."""
-    return [make_sample(VALIDATION_SEED + i, cfg) for i in range(count)]
+    """A fixed validation set rendered once by seed, so curves compare across runs (the
+    first `count` seeds from VALIDATION_SEED that pass cfg.max_sgbm_bad2)."""
+    samples: list[dict[str, torch.Tensor]] = []
+    seed = VALIDATION_SEED
+    while len(samples) < count:
+        sample = make_sample(seed, cfg)
+        if sample is not None:
+            samples.append(sample)
+        seed += 1
+    return samples

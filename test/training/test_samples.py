@@ -105,3 +105,27 @@ def test_mild_photometric_samples_keep_the_views_closer_than_full():
         return float(np.mean(gaps))
 
     assert view_gap('none') < view_gap('mild') < view_gap('full')
+
+
+def test_max_sgbm_bad2_keeps_only_the_pairs_sgbm_matches_and_the_stream_skips_the_rest():
+    from orstereo_ros.training.data import SyntheticStream, sgbm_bad2
+
+    loose = SampleConfig(height=64, width=96, max_disparity=24, photometric='mild',
+                         sgbm_init_fraction=1.0, sgbm_low_fraction=0.0)
+    strict = SampleConfig(**{**loose.__dict__, 'max_sgbm_bad2': 20.0})
+    kept = []
+    for seed in range(12):
+        full = make_sample(seed, loose)
+        noc = full['valid'][0].numpy() & ~full['occluded'][0].numpy()
+        bad2 = sgbm_bad2(full['d_init'][0].numpy(), full['disp'][0].numpy(), noc)
+        filtered = make_sample(seed, strict)
+        assert (filtered is None) == (bad2 > 20.0)
+        if filtered is not None:
+            kept.append(seed)
+            assert torch.equal(filtered['d_init'], full['d_init'])  # same sample when kept
+    assert 0 < len(kept) < 12  # both outcomes occur in these seeds
+    stream = iter(SyntheticStream(strict, start_index=0))
+    first = next(stream)
+    assert torch.equal(first['disp'], make_sample(kept[0], loose)['disp'])
+    with pytest.raises(ValueError, match='max_sgbm_bad2'):
+        SampleConfig(max_sgbm_bad2=0.0)
