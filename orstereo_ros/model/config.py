@@ -75,12 +75,13 @@ class ModelConfig:
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
 
-# Named profiles: 'small' trains on a 2-core CPU; 'base' is for GPUs.
+# Named profiles: 'small' trains on a 2-core CPU; 'base' is for GPUs. Both have the paper's NLR.
 MODEL_PROFILES: dict[str, ModelConfig] = {
-    'small': ModelConfig(nlr_photometric=True, nlr_gated=True),
+    'small': ModelConfig(),
     'base': ModelConfig(fe_channels=(16, 32, 48, 96, 128), bde_channels=32, bme_channels=64,
-                        hidden_dim=96, context_dim=64, motion_dim=96, nlr_channels=32,
-                        nlr_photometric=True, nlr_gated=True),
+                        hidden_dim=96, context_dim=64, motion_dim=96, nlr_channels=32),
+    # 'small' with the gated, photometric NLR (ours, experimental: see docs/MODEL_CARD.md).
+    'small_gated': ModelConfig(nlr_photometric=True, nlr_gated=True),
 }
 
 

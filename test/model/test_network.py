@@ -165,8 +165,8 @@ def test_photometric_nlr_uses_the_warped_right_image_and_keeps_the_invariance():
 
 def test_refine_hands_the_nlr_the_pre_warped_right_image_when_the_residual_is_zero():
     torch.manual_seed(4)
-    model = build_model('small').eval()
-    assert model.config.nlr_photometric
+    model = build_model('small_gated').eval()
+    assert model.config.nlr_photometric and model.config.nlr_gated
     for p in model.rru.heads[-1].parameters():  # R_D = 0 (and R_O = 0.5) at every step
         torch.nn.init.zeros_(p)
     seen = {}

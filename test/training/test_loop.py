@@ -86,7 +86,7 @@ def test_a_new_run_can_start_from_another_checkpoints_weights(tmp_path):
     source = ORStereo(ModelConfig(nlr_photometric=False))
     save_checkpoint(tmp_path / 'src.safetensors', source)
     trainer = Trainer(_cfg(tmp_path / 'run', 1, init_from=str(tmp_path / 'src.safetensors'),
-                           train_only=('nlr',), refine_fraction=1.0))
+                           profile='small_gated', train_only=('nlr',), refine_fraction=1.0))
     assert trainer.step == 0 and trainer.model.config.nlr_photometric
     old, own = source.state_dict(), trainer.model.state_dict()
     fresh = ('nlr.enc0.', 'nlr.head.')  # new inputs (warped right) and outputs (the gate)
