@@ -32,6 +32,12 @@ class LossWeights:
     final_l1: bool = False  # the D term is L1 instead of smooth-L1 (ours)
     gate: float = 1.0  # a gated NLR's cross-entropy on where D0 is wrong (ours)
     gate_threshold: float = 1.0  # px: D0 further than this from GT is wrong
+    keep: float = 1.0  # weight in the D term of pixels where D0 is right (ours: do no harm)
+
+    def __post_init__(self) -> None:
+        for name in ('occluded_d', 'keep', 'gate'):
+            if getattr(self, name) < 0:
+                raise ValueError(f'loss weight {name} must be >= 0, got {getattr(self, name)}')
 
 
 def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
@@ -100,9 +106,13 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         terms['o1'] = weights.o1 * sum(
             weights.gamma_o ** (n - i + 1) * masked_cross_entropy(o, o1_t, ov1)
             for i, o in enumerate(out.o1_iterations, start=1))
-    terms['d'] = weights.d * masked_smooth_l1(
-        out.disparity, disp_gt, _occlusion_weighted(valid, occluded, weights.occluded_d),
-        beta=0.0 if weights.final_l1 else 1.0)
+    d_weight = _occlusion_weighted(valid, occluded, weights.occluded_d)
+    if weights.keep != 1.0:  # pixels D0 already has right weigh `keep`
+        right = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs() \
+            <= weights.gate_threshold
+        d_weight = d_weight * torch.where(right, weights.keep, 1.0)
+    terms['d'] = weights.d * masked_smooth_l1(out.disparity, disp_gt, d_weight,
+                                              beta=0.0 if weights.final_l1 else 1.0)
     if out.nlr_gate_logits is not None:
         wrong = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs() \
             > weights.gate_threshold

@@ -69,3 +69,22 @@ def test_gate_term_is_low_only_when_the_gate_flags_the_wrong_pixels_of_d0():
     assert terms['inverted'] == pytest.approx(20.0, rel=1e-3)  # weight 1 x 20 nats per pixel
     out.nlr_gate_logits = None
     assert 'gate' not in orstereo_loss(out, gt, valid, torch.zeros_like(valid))[1]
+
+
+def test_keep_weight_raises_the_cost_of_damaging_pixels_the_estimate_had_right():
+    gt = torch.zeros(1, 1, 8, 8)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    occluded = torch.zeros_like(valid)
+    d0 = gt.clone()
+    d0[..., :, :4] = 6.0  # D0 wrong on the left half, right on the right half
+    pred = d0.clone()
+    pred[..., :, :4] = 0.0  # the NLR fixes the left half ...
+    pred[..., :, 4:] = 3.0  # ... and damages the right half by 3 px
+    out = _refine_output(pred)
+    out.disparity_rru = d0
+    d = [orstereo_loss(out, gt, valid, occluded, LossWeights(final_l1=True, keep=k))[1]['d']
+         for k in (1.0, 3.0)]
+    assert d[0] == pytest.approx(2.0 * 1.5)  # 3 px on half the pixels
+    assert d[1] == pytest.approx(2.0 * 3 * 3.0 * 32 / (32 + 3 * 32))  # a weighted mean
+    with pytest.raises(ValueError, match='keep'):
+        LossWeights(keep=-1.0)
