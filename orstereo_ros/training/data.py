@@ -139,7 +139,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, fa
     return d.astype(np.float32), o
 
 
-def sgbm_bad2(d: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
+def bad2_percent(d: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
     """Percentage of mask pixels more than 2 px off (100 for an empty mask)."""
     return float((np.abs(d - gt)[mask] > 2.0).mean() * 100.0) if mask.any() else 100.0
 
@@ -154,11 +154,12 @@ def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor] | None:
     if cfg.max_sgbm_bad2 < 100:
         full_sgbm = sgbm_disparity(pair.left, pair.right, pair.max_disparity)
         noc = pair.valid & ~pair.occlusion
-        if sgbm_bad2(full_sgbm[0], pair.disp_left, noc) > cfg.max_sgbm_bad2:
+        if bad2_percent(full_sgbm[0], pair.disp_left, noc) > cfg.max_sgbm_bad2:
             return None
     u = rng.random()
     if u < cfg.sgbm_init_fraction:
-        d_init, o_init = full_sgbm or sgbm_disparity(pair.left, pair.right, pair.max_disparity)
+        d_init, o_init = full_sgbm if full_sgbm is not None else sgbm_disparity(
+            pair.left, pair.right, pair.max_disparity)
     elif u < cfg.sgbm_init_fraction + cfg.sgbm_low_fraction:
         factor = int(rng.choice([2, 4]))
         d_init, o_init = sgbm_disparity(pair.left, pair.right, pair.max_disparity, factor)

@@ -106,18 +106,17 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         terms['o1'] = weights.o1 * sum(
             weights.gamma_o ** (n - i + 1) * masked_cross_entropy(o, o1_t, ov1)
             for i, o in enumerate(out.o1_iterations, start=1))
+    # Where D0 (before the NLR) is more than gate_threshold px off: the gate's target.
+    d0_wrong = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs() \
+        > weights.gate_threshold
     d_weight = _occlusion_weighted(valid, occluded, weights.occluded_d)
     if weights.keep != 1.0:  # pixels D0 already has right weigh `keep`
-        right = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs() \
-            <= weights.gate_threshold
-        d_weight = d_weight * torch.where(right, weights.keep, 1.0)
+        d_weight = d_weight * torch.where(d0_wrong, 1.0, weights.keep)
     terms['d'] = weights.d * masked_smooth_l1(out.disparity, disp_gt, d_weight,
                                               beta=0.0 if weights.final_l1 else 1.0)
     if out.nlr_gate_logits is not None:
-        wrong = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs() \
-            > weights.gate_threshold
         m = valid.to(out.nlr_gate_logits.dtype)
-        bce = F.binary_cross_entropy_with_logits(out.nlr_gate_logits.float(), wrong.float(),
+        bce = F.binary_cross_entropy_with_logits(out.nlr_gate_logits.float(), d0_wrong.float(),
                                                  reduction='none') * m
         terms['gate'] = weights.gate * bce.sum() / m.sum().clamp_min(1.0)
     total = sum(terms.values())
