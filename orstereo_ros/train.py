@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--refine-fraction', type=float, default=d.refine_fraction)
     p.add_argument('--occluded-weight', type=float, default=d.occluded_weight,
                    help='weight of occluded pixels in the disparity losses')
-    p.add_argument('--final-l1', action='store_true',
+    p.add_argument('--final-l1', action=argparse.BooleanOptionalAction, default=d.final_l1,
                    help='L1 instead of smooth-L1 on the final disparity (EPE is an L1 metric)')
     p.add_argument('--keep-weight', type=float, default=d.keep_weight,
                    help='weight, in the final-disparity loss, of pixels where the estimate '
