@@ -205,10 +205,11 @@ def validation_set(cfg: SampleConfig, count: int = 8) -> list[dict[str, torch.Te
     """A fixed validation set rendered once by seed, so curves compare across runs (the
     first `count` seeds from VALIDATION_SEED that pass cfg.max_sgbm_bad2)."""
     samples: list[dict[str, torch.Tensor]] = []
-    seed = VALIDATION_SEED
-    while len(samples) < count:
+    for seed in range(VALIDATION_SEED, VALIDATION_SEED + 50 * count):
         sample = make_sample(seed, cfg)
         if sample is not None:
             samples.append(sample)
-        seed += 1
-    return samples
+            if len(samples) == count:
+                return samples
+    raise ValueError(f'only {len(samples)} of {50 * count} rendered pairs pass max_sgbm_bad2='
+                     f'{cfg.max_sgbm_bad2}; raise it')
