@@ -81,7 +81,10 @@ def main(argv: list[str] | None = None) -> None:
                    help='L1 instead of smooth-L1 on the final disparity (EPE is an L1 metric)')
     p.add_argument('--keep-weight', type=float, default=d.keep_weight,
                    help='weight, in the final-disparity loss, of pixels where the estimate '
-                        'before the NLR is within 1 px of GT (above 1: do no harm)')
+                        'before the NLR is within --keep-threshold of GT (above 1: do no harm)')
+    p.add_argument('--keep-threshold', type=float, default=d.keep_threshold,
+                   help='px: the estimate before the NLR counts as right within this of GT '
+                        '(2: every pixel bad-2 counts as good)')
     p.add_argument('--train-only', nargs='+', default=list(d.train_only), metavar='MODULE',
                    help='train only these modules (fe, bde, bme, context, rru, nlr); '
                         'the rest stay frozen')
@@ -108,6 +111,7 @@ def main(argv: list[str] | None = None) -> None:
                                               max_sgbm_bad2=a.max_sgbm_bad2),
                           refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
                           final_l1=a.final_l1, keep_weight=a.keep_weight,
+                          keep_threshold=a.keep_threshold,
                           train_only=tuple(a.train_only), init_from=a.init_from,
                           checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,

@@ -65,6 +65,7 @@ class TrainConfig:
     occluded_weight: float = 1.0  # weight of occluded pixels in the disparity losses
     final_l1: bool = False  # L1 instead of smooth-L1 on the final disparity
     keep_weight: float = 1.0  # weight of pixels the initial estimate has right, final D term
+    keep_threshold: float = 1.0  # px: the initial estimate within this of GT is right
     train_only: tuple[str, ...] = ()  # top-level modules to train (empty: all); rest frozen
     init_from: str = ''  # a new run starts from this checkpoint's matching weights
     minutes: float = 60.0  # wall-time budget of this invocation
@@ -138,7 +139,8 @@ class Trainer:
             self.model.to(self.device)
         self.params = self._trainable_parameters()
         self.loss_weights = LossWeights(occluded_d=cfg.occluded_weight,
-                                        final_l1=cfg.final_l1, keep=cfg.keep_weight)
+                                        final_l1=cfg.final_l1, keep=cfg.keep_weight,
+                                        keep_threshold=cfg.keep_threshold)
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if self.state_path.is_file() and self.step:
             try:

@@ -33,11 +33,15 @@ class LossWeights:
     gate: float = 1.0  # a gated NLR's cross-entropy on where D0 is wrong (ours)
     gate_threshold: float = 1.0  # px: D0 further than this from GT is wrong
     keep: float = 1.0  # weight in the D term of pixels where D0 is right (ours: do no harm)
+    keep_threshold: float = 1.0  # px: D0 within this of GT is right, for `keep`
 
     def __post_init__(self) -> None:
         for name in ('occluded_d', 'keep', 'gate'):
             if getattr(self, name) < 0:
                 raise ValueError(f'loss weight {name} must be >= 0, got {getattr(self, name)}')
+        for name in ('gate_threshold', 'keep_threshold'):
+            if getattr(self, name) <= 0:
+                raise ValueError(f'{name} must be > 0 px, got {getattr(self, name)}')
 
 
 def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
@@ -106,12 +110,12 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         terms['o1'] = weights.o1 * sum(
             weights.gamma_o ** (n - i + 1) * masked_cross_entropy(o, o1_t, ov1)
             for i, o in enumerate(out.o1_iterations, start=1))
-    # Where D0 (before the NLR) is more than gate_threshold px off: the gate's target.
-    d0_wrong = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs() \
-        > weights.gate_threshold
+    # D0 (before the NLR) more than gate_threshold px off is wrong: the gate's target.
+    d0_error = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs()
+    d0_wrong = d0_error > weights.gate_threshold
     d_weight = _occlusion_weighted(valid, occluded, weights.occluded_d)
     if weights.keep != 1.0:  # pixels D0 already has right weigh `keep`
-        d_weight = d_weight * torch.where(d0_wrong, 1.0, weights.keep)
+        d_weight = d_weight * torch.where(d0_error > weights.keep_threshold, 1.0, weights.keep)
     terms['d'] = weights.d * masked_smooth_l1(out.disparity, disp_gt, d_weight,
                                               beta=0.0 if weights.final_l1 else 1.0)
     if out.nlr_gate_logits is not None:

@@ -102,7 +102,8 @@ def test_train_only_rejects_unknown_modules(tmp_path):
 
 
 @pytest.mark.parametrize('bad', [['--train-only', 'decoder'], ['--near-gt-fraction', '0.9'],
-                                 ['--photometric', 'harsh'], ['--keep-weight', '-1']])
+                                 ['--photometric', 'harsh'], ['--keep-weight', '-1'],
+                                 ['--keep-threshold', '0']])
 def test_train_cli_reports_bad_settings_without_a_traceback(tmp_path, capsys, bad):
     from orstereo_ros.train import main
 

@@ -88,3 +88,27 @@ def test_keep_weight_raises_the_cost_of_damaging_pixels_the_estimate_had_right()
     assert d[1] == pytest.approx(2.0 * 3 * 3.0 * 32 / (32 + 3 * 32))  # a weighted mean
     with pytest.raises(ValueError, match='keep'):
         LossWeights(keep=-1.0)
+
+
+def test_keep_threshold_sets_which_pixels_the_estimate_has_right():
+    gt = torch.zeros(1, 1, 8, 8)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    occluded = torch.zeros_like(valid)
+    d0 = gt.clone()
+    d0[..., :, :4] = 1.5  # D0 1.5 px off on the left half: wrong at 1 px, right at 2 px
+    pred = torch.full_like(gt, 3.0)  # 3 px off everywhere
+    out = _refine_output(pred)
+    out.disparity_rru = d0
+    d = [orstereo_loss(out, gt, valid, occluded,
+                       LossWeights(final_l1=True, keep=3.0, keep_threshold=t))[1]['d']
+         for t in (1.0, 2.0)]
+    assert d[0] == pytest.approx(2.0 * 3.0)  # a uniform error gives the same weighted mean ...
+    assert d[1] == pytest.approx(2.0 * 3.0)
+    pred[..., :, 4:] = 0.0  # ... so fix the right half: only the 1.5 px pixels err
+    d = [orstereo_loss(out, gt, valid, occluded,
+                       LossWeights(final_l1=True, keep=3.0, keep_threshold=t))[1]['d']
+         for t in (1.0, 2.0)]
+    assert d[0] == pytest.approx(2.0 * 3.0 * 32 / (32 + 3 * 32))  # left half weighs 1
+    assert d[1] == pytest.approx(2.0 * 3.0 * 0.5)  # left half weighs 3 like the rest
+    with pytest.raises(ValueError, match='keep_threshold'):
+        LossWeights(keep_threshold=0.0)
