@@ -1,7 +1,7 @@
 """The shipped weights, through the default engine, on a real pair with ground truth.
 
 Thresholds sit above what docs/MODEL_CARD.md reports for Middlebury 2003 Teddy (quarter
-size): default engine 1.22 px, SGBM 1.21 px, the network's own phase 1 2.92 px (EPE, noc).
+size): default engine 1.19 px, SGBM 1.21 px, the network's own phase 1 2.92 px (EPE, noc).
 """
 
 from pathlib import Path
@@ -22,10 +22,11 @@ TEDDY = DATA / 'middlebury2003_quarter' / 'Teddy'
 needs_data = pytest.mark.skipif(not TEDDY.is_dir(), reason=f'no shared data at {TEDDY}')
 
 
-def test_shipped_weights_are_the_small_profile_with_training_metadata():
+def test_shipped_weights_are_the_small_gated_profile_with_training_metadata():
     model, info = load_checkpoint(default_weights_path())
-    assert count_parameters(model) == 500_911
-    assert info['profile'] == 'small' and int(info['step']) > 0
+    assert count_parameters(model) == 503_360
+    assert model.config.nlr_gated and model.config.nlr_photometric
+    assert info['profile'] == 'small_gated' and int(info['step']) > 0
     assert default_weights_path().stat().st_size < 50 * 2**20
 
 
