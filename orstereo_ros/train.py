@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
                         'before the NLR is within --keep-threshold of GT (above 1: do no harm)')
     p.add_argument('--keep-threshold', type=float, default=d.keep_threshold,
                    help='px: the estimate before the NLR counts as right within this of GT '
-                        '(2: every pixel bad-2 counts as good)')
+                        '(2: every pixel that passes the bad-2 test)')
     p.add_argument('--train-only', nargs='+', default=list(d.train_only), metavar='MODULE',
                    help='train only these modules (fe, bde, bme, context, rru, nlr); '
                         'the rest stay frozen')
