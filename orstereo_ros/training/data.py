@@ -19,6 +19,7 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
+from orstereo_ros.metrics import bad_n
 from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
 from orstereo_ros.synth.render import RenderConfig, render_pair
 from orstereo_ros.synth.textures import value_noise
@@ -139,11 +140,6 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, fa
     return d.astype(np.float32), o
 
 
-def bad2_percent(d: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
-    """Percentage of mask pixels more than 2 px off (100 for an empty mask)."""
-    return float((np.abs(d - gt)[mask] > 2.0).mean() * 100.0) if mask.any() else 100.0
-
-
 def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor] | None:
     """Render one pair and its refine-mode inputs; tensors (C, H, W). None when the pair
     fails cfg.max_sgbm_bad2."""
@@ -154,7 +150,8 @@ def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor] | None:
     if cfg.max_sgbm_bad2 < 100:
         full_sgbm = sgbm_disparity(pair.left, pair.right, pair.max_disparity)
         noc = pair.valid & ~pair.occlusion
-        if bad2_percent(full_sgbm[0], pair.disp_left, noc) > cfg.max_sgbm_bad2:
+        # NaN (nothing to measure) fails too.
+        if not bad_n(full_sgbm[0], pair.disp_left, noc, 2.0) <= cfg.max_sgbm_bad2:
             return None
     u = rng.random()
     if u < cfg.sgbm_init_fraction:

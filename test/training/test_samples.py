@@ -108,7 +108,8 @@ def test_mild_photometric_samples_keep_the_views_closer_than_full():
 
 
 def test_max_sgbm_bad2_keeps_only_the_pairs_sgbm_matches_and_the_stream_skips_the_rest():
-    from orstereo_ros.training.data import SyntheticStream, bad2_percent
+    from orstereo_ros.metrics import bad_n
+    from orstereo_ros.training.data import SyntheticStream
 
     loose = SampleConfig(height=64, width=96, max_disparity=24, photometric='mild',
                          sgbm_init_fraction=1.0, sgbm_low_fraction=0.0)
@@ -117,7 +118,7 @@ def test_max_sgbm_bad2_keeps_only_the_pairs_sgbm_matches_and_the_stream_skips_th
     for seed in range(12):
         full = make_sample(seed, loose)
         noc = full['valid'][0].numpy() & ~full['occluded'][0].numpy()
-        bad2 = bad2_percent(full['d_init'][0].numpy(), full['disp'][0].numpy(), noc)
+        bad2 = bad_n(full['d_init'][0].numpy(), full['disp'][0].numpy(), noc, 2.0)
         filtered = make_sample(seed, strict)
         assert (filtered is None) == (bad2 > 20.0)
         if filtered is not None:
