@@ -20,7 +20,8 @@ from orstereo_ros.training.data import SampleConfig
 from orstereo_ros.training.loop import TrainConfig, Trainer
 
 # Settings of one invocation or one machine: never taken from a saved run.
-NOT_RESUMED = frozenset({'run_dir', 'minutes', 'device', 'threads', 'workers', 'no_amp'})
+NOT_RESUMED = frozenset({'run_dir', 'minutes', 'device', 'threads', 'workers', 'no_amp',
+                         'cache', 'no_channels_last'})
 _UNSET = object()
 
 
@@ -97,6 +98,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--workers', type=int, default=d.workers)
     p.add_argument('--device', default=d.device)
     p.add_argument('--no-amp', action='store_true', help='disable bf16 autocast on CUDA')
+    p.add_argument('--no-channels-last', action='store_true',
+                   help='keep 2-D convolutions NCHW (channels_last is faster on this CPU)')
+    p.add_argument('--cache', default=d.cache_dir, metavar='DIR',
+                   help='train on samples pre-rendered by python -m orstereo_ros.training.cache '
+                        '(same recipe), read with no loader process')
     p.add_argument('--seed', type=int, default=d.seed)
     a = resolve_options(p, argv)
     try:
@@ -115,6 +121,7 @@ def main(argv: list[str] | None = None) -> None:
                           train_only=tuple(a.train_only), init_from=a.init_from,
                           checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
+                          channels_last=not a.no_channels_last, cache_dir=a.cache,
                           seed=a.seed)
         trainer = Trainer(cfg)
     except (ValueError, CheckpointError) as err:  # bad settings or checkpoint: no traceback

@@ -40,6 +40,7 @@ from orstereo_ros.model.checkpoint import (
     save_checkpoint,
 )
 from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
+from orstereo_ros.training.cache import CachedStream
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
 
@@ -75,6 +76,8 @@ class TrainConfig:
     workers: int = 1
     device: str = 'auto'
     amp: bool = True  # bf16 autocast on CUDA
+    channels_last: bool = True  # 2-D convolutions in NHWC (faster with oneDNN and cuDNN)
+    cache_dir: str = ''  # read pre-rendered samples from here (training.cache), no workers
     seed: int = 0
 
 
@@ -84,6 +87,30 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     t = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.max_steps - cfg.warmup_steps))
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def to_channels_last(model: torch.nn.Module) -> None:
+    """Store every 2-D convolution's weight NHWC (3-D convolutions keep their layout)."""
+    for module in model.modules():
+        if isinstance(module, torch.nn.Conv2d):
+            module.weight.data = module.weight.data.contiguous(memory_format=torch.channels_last)
+
+
+def match_state_layout(opt: torch.optim.Optimizer) -> None:
+    """Give loaded optimizer moments the memory layout of their parameters."""
+    for group in opt.param_groups:
+        for param in group['params']:
+            for key, value in opt.state.get(param, {}).items():
+                if torch.is_tensor(value) and value.shape == param.shape and value.dim() == 4:
+                    opt.state[param][key] = torch.empty_like(param).copy_(value)
+
+
+def batch_to(batch: dict[str, torch.Tensor], device: torch.device, channels_last: bool
+             ) -> dict[str, torch.Tensor]:
+    """Move a batch to the device, images NHWC when channels_last."""
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    return {k: v.to(device, non_blocking=True).contiguous(memory_format=fmt) if v.dim() == 4
+            else v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
 def forward_mode(model: ORStereo, batch: dict[str, torch.Tensor], mode: str, iters: int):
@@ -137,6 +164,8 @@ class Trainer:
                 fresh = load_matching_weights(self.model, cfg.init_from)
                 print(f'initialised from {cfg.init_from}; fresh: {fresh or "none"}', flush=True)
             self.model.to(self.device)
+        if cfg.channels_last:
+            to_channels_last(self.model)
         self.params = self._trainable_parameters()
         self.loss_weights = LossWeights(occluded_d=cfg.occluded_weight,
                                         final_l1=cfg.final_l1, keep=cfg.keep_weight,
@@ -146,10 +175,14 @@ class Trainer:
             try:
                 state = torch.load(self.state_path, map_location=self.device, weights_only=True)
                 self.opt.load_state_dict(state['optimizer'])
+                match_state_layout(self.opt)
             except (RuntimeError, KeyError, ValueError) as err:
                 raise CheckpointError(f'cannot resume optimizer from {self.state_path}: {err}'
                                       ) from err
         self.rng = np.random.default_rng(cfg.seed + self.step)
+        # A bad cache fails here, before any training.
+        self.cache = CachedStream(cfg.cache_dir, cfg.sample, seed=cfg.seed + self.step) \
+            if cfg.cache_dir else None
         (self.run_dir / 'train_config.json').write_text(json.dumps(asdict(self.cfg), indent=2))
 
     def _trainable_parameters(self) -> list[torch.nn.Parameter]:
@@ -176,10 +209,14 @@ class Trainer:
 
     def run(self) -> None:
         cfg = self.cfg
-        stream = SyntheticStream(cfg.sample, start_index=self.step * cfg.batch_size,
-                                 base_seed=cfg.seed * 1_000_003)
-        loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=cfg.workers,
-                            persistent_workers=cfg.workers > 0)
+        if self.cache is not None:  # pre-rendered: read here, both cores on the network
+            stream, workers = self.cache, 0
+        else:
+            stream = SyntheticStream(cfg.sample, start_index=self.step * cfg.batch_size,
+                                     base_seed=cfg.seed * 1_000_003)
+            workers = cfg.workers
+        loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=workers,
+                            persistent_workers=workers > 0)
         val = validation_set(cfg.sample)
         log_path = self.run_dir / 'log.csv'
         new_log = not log_path.is_file()
@@ -203,7 +240,7 @@ class Trainer:
                 t0 = time.time()
                 if t0 - t_start > cfg.minutes * 60 or self.step >= cfg.max_steps:
                     break
-                batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+                batch = batch_to(batch, self.device, cfg.channels_last)
                 mode = 'refine' if self.rng.random() < cfg.refine_fraction else 'full'
                 lr = lr_at(self.step, cfg)
                 for g in self.opt.param_groups:
@@ -235,6 +272,7 @@ class Trainer:
                     self.save()
                     last_ckpt = time.time()
         finally:
+            self.loop_seconds = time.time() - t_start  # wall time, loader waits included
             log_file.close()
             bar.close()
             self.save()
