@@ -3,9 +3,16 @@
     python -m orstereo_ros.process_bag flight_bag -o flight_depth --backend sgbm
     python -m orstereo_ros.process_bag flights/ -o depth/      # every bag in a folder
 
-Exit status: 0 when every frame of every bag was processed, 1 when any frame failed, images
-stayed unpaired or a bag is damaged (its readable part is still processed and written),
-2 for bad arguments.
+Bare .mcap files in a folder are separate bags; a folder is one (split) bag when it has a
+metadata.yaml, or only rosbag2-named files '<folder>_0.mcap', '<folder>_1.mcap', .... Bags found
+inside a folder that are outputs of process_bag (custom_data 'orstereo_ros.output') are
+skipped, so a rerun does not process its own outputs.
+
+Exit status: 0 when every frame of every bag was processed; 1 when any frame failed, a
+message could not be decoded, images stayed unpaired or a bag is damaged or cannot be
+written (each is named; the other bags are processed); 2 for bad arguments or nothing to
+process; 130 on SIGINT/SIGTERM (the bag under way is finished with the frames processed so
+far and marked 'orstereo_ros.status: interrupted'; further signals are ignored meanwhile).
 """
 
 from __future__ import annotations
@@ -13,11 +20,22 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import traceback
 from pathlib import Path
 from typing import Any
 
 from orstereo_ros.bag.metadata import METADATA_FILE
-from orstereo_ros.bag.process import ProcessOptions, ProcessSummary, process_bag
+from orstereo_ros.bag.process import (
+    FRAMES_KEY,
+    OUTPUT_KEY,
+    STATUS_KEY,
+    ProcessOptions,
+    ProcessSummary,
+    is_output_bag,
+    process_bag,
+)
+from orstereo_ros.bag.reader import read_custom_data, split_bag_files
+from orstereo_ros.bag.writer import is_temporary
 from orstereo_ros.errors import OrstereoError
 
 
@@ -69,13 +87,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _is_bag(path: Path) -> bool:
-    return path.suffix == '.mcap' and path.is_file() or (path / METADATA_FILE).is_file() or (
-        path.is_dir() and any(path.glob('*.mcap')))
+    """One bag: a .mcap file, or a folder with metadata.yaml or rosbag2-named split files."""
+    if is_temporary(path):
+        return False
+    if path.is_file():
+        return path.suffix == '.mcap'
+    return path.is_dir() and ((path / METADATA_FILE).is_file() or
+                              split_bag_files(path) is not None)
 
 
-def expand_inputs(inputs: list[str]) -> list[Path]:
-    """Bags named directly, plus the bags one level inside folders that are not bags."""
+def expand_inputs(inputs: list[str]) -> tuple[list[Path], list[Path]]:
+    """(bags, skipped): bags named directly, plus the bags one level inside folders that are
+    not bags; skipped are those found inside folders that are outputs of process_bag.
+
+    Bare .mcap files in a folder are separate bags (a split bag has a metadata.yaml, or the
+    rosbag2 names '<folder>_0.mcap', ...). Unfinished outputs ('*.incomplete-*') are ignored.
+
+    Raises:
+        OrstereoError: an input does not exist, or is neither a bag nor a folder of bags.
+    """
     found: list[Path] = []
+    skipped: list[Path] = []
     for name in inputs:
         path = Path(name)
         if _is_bag(path):
@@ -84,10 +116,11 @@ def expand_inputs(inputs: list[str]) -> list[Path]:
             inner = sorted(p for p in path.iterdir() if _is_bag(p))
             if not inner:
                 raise OrstereoError(f'{path} is neither a bag nor a folder of bags')
-            found.extend(inner)
+            for bag in inner:
+                (skipped if is_output_bag(bag) else found).append(bag)
         else:
             raise OrstereoError(f'no such bag: {path}')
-    return found
+    return found, skipped
 
 
 def _output_for(bag: Path, output: str | None, several: bool) -> Path:
@@ -97,8 +130,36 @@ def _output_for(bag: Path, output: str | None, several: bool) -> Path:
     return Path(output) / f'{name}_depth' if several else Path(output)
 
 
-def _terminate(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f'signal {signum}')
+def _install_signal_handlers() -> None:
+    """SIGINT/SIGTERM: the first raises KeyboardInterrupt, so that the current bag is closed
+    with what was written (BagWriter holds signals while it writes and closes); later ones are
+    ignored (SIG_IGN, which also holds through the interpreter's shutdown), so nothing can cut
+    the closing short or change the exit status."""
+
+    def first(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise KeyboardInterrupt(f'signal {signum}')
+
+    signal.signal(signal.SIGINT, first)
+    signal.signal(signal.SIGTERM, first)
+
+
+def _interrupted_message(out: Path) -> str:
+    """What the interruption left at `out`, read back from the disk (never assumed)."""
+    if not (out.exists() or out.is_symlink()):
+        return f'interrupted before {out} was finished; nothing was left at {out}'
+    try:
+        data = read_custom_data(out)
+    except OrstereoError as err:
+        return f'interrupted; {out} cannot be read back: {err}'
+    if data.get(OUTPUT_KEY) != 'process_bag':
+        return f'interrupted; {out} was not written by this run'
+    status, frames = data.get(STATUS_KEY, '?'), data.get(FRAMES_KEY, '?')
+    if status == 'complete':
+        return f'interrupted after {out} was finished (complete, {frames} frames)'
+    return (f'interrupted; {out} is a finished bag with the {frames} frames processed before '
+            f'the signal (marked {STATUS_KEY}: {status})')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,14 +179,48 @@ def main(argv: list[str] | None = None) -> int:
     topics = {'left_image': args.left_image, 'right_image': args.right_image,
               'left_info': args.left_info, 'right_info': args.right_info}
     # SIGTERM unwinds like Ctrl-C, so that output bags are finished, not left without summary.
-    signal.signal(signal.SIGTERM, _terminate)
+    _install_signal_handlers()
     try:
-        bags = expand_inputs(args.inputs)
+        bags, skipped = expand_inputs(args.inputs)
     except OrstereoError as err:
         print(f'process_bag: {err}', file=sys.stderr)
         return 2
+    for bag in skipped:
+        print(f'process_bag: skipping {bag}: it is an output of process_bag ({OUTPUT_KEY} in '
+              f'its metadata)', file=sys.stderr)
+    if not bags:
+        print('process_bag: nothing to process: every bag found is an output of process_bag',
+              file=sys.stderr)
+        return 2
     several = len(bags) > 1
     summaries: list[ProcessSummary] = []
+    out: Path | None = None
+    try:
+        status = _process_all(bags, args, options, backend_options, topics, summaries)
+    except KeyboardInterrupt as interrupt:
+        out = interrupt.args[1] if len(interrupt.args) == 2 else None
+        where = _interrupted_message(out) if isinstance(out, Path) else 'interrupted'
+        print(f'process_bag: {where}', file=sys.stderr)
+        return 130
+    if several:
+        frames = sum(s.frames for s in summaries)
+        failures = sum(s.failures for s in summaries)
+        seconds = [t for s in summaries for t in s.seconds]
+        mean = sum(seconds) / len(seconds) if seconds else 0.0
+        print(f'total: {len(summaries)}/{len(bags)} bags, {frames} frames, {failures} failures, '
+              f'{mean:.3f} s/frame')
+    return status
+
+
+def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOptions,
+                 backend_options: dict[str, Any], topics: dict[str, str | None],
+                 summaries: list[ProcessSummary]) -> int:
+    """Process each bag in turn; one bag's failure is reported and the next one goes on.
+
+    Raises:
+        KeyboardInterrupt: (message, output path of the bag under way) on SIGINT/SIGTERM.
+    """
+    several = len(bags) > 1
     status = 0
     backend = None
     for bag in bags:
@@ -140,29 +235,23 @@ def main(argv: list[str] | None = None) -> int:
                 backend = create_backend(args.backend, **opts)
             summary = process_bag(bag, out, options, backend=backend, topics=topics,
                                   log=lambda text: print(text, file=sys.stderr))
+            summaries.append(summary)
+            for error in summary.errors:
+                print(f'process_bag: {bag}: {error}', file=sys.stderr)
+            print(summary.line())
+            if not summary.ok:
+                status = 1
         except OrstereoError as err:
             print(f'process_bag: {bag}: {err}', file=sys.stderr)
             status = 1
-            continue
-        except KeyboardInterrupt:
-            print(f'process_bag: interrupted; {out} was closed with what was written',
-                  file=sys.stderr)
-            return 130
-        summaries.append(summary)
-        for error in summary.errors:
-            print(f'process_bag: {bag}: {error}', file=sys.stderr)
-        print(summary.line())
-        if not summary.ok:
+        except KeyboardInterrupt as err:
+            raise KeyboardInterrupt(str(err), out) from None
+        except Exception as err:  # noqa: BLE001  (one bag's bug must not stop the batch)
+            traceback.print_exc()
+            print(f'process_bag: {bag}: unexpected {type(err).__name__}: {err}; going on with '
+                  f'the next bag', file=sys.stderr)
             status = 1
-    if several:
-        frames = sum(s.frames for s in summaries)
-        failures = sum(s.failures for s in summaries)
-        seconds = [t for s in summaries for t in s.seconds]
-        mean = sum(seconds) / len(seconds) if seconds else 0.0
-        print(f'total: {len(summaries)}/{len(bags)} bags, {frames} frames, {failures} failures, '
-              f'{mean:.3f} s/frame')
     return status
-
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -69,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
                 bar = tqdm(total=total if not args.loop else None, desc='replay', unit='msg',
                            dynamic_ncols=True)
             stats = play(node, reader, options, should_stop=stop.is_set,
-                         on_message=(lambda _topic: bar.update(1)) if bar else None)
+                         on_message=(lambda _topic: bar.update(1)) if bar else None,
+                         on_skip=lambda topic, why: print(f'replay: skipping {topic}: {why}',
+                                                          file=sys.stderr))
     except OrstereoError as err:
         print(f'replay: {err}', file=sys.stderr)
         return 1

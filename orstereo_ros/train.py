@@ -7,17 +7,24 @@ Resumes from <run-dir>/last.safetensors when present, with the recipe saved in
 
 from __future__ import annotations
 
-import argparse
-import json
-import signal
-from pathlib import Path
-from typing import Any
+import os
 
-from orstereo_ros.errors import CheckpointError
-from orstereo_ros.model.config import MODEL_PROFILES
-from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
-from orstereo_ros.training.data import SampleConfig
-from orstereo_ros.training.loop import TrainConfig, Trainer
+# OpenMP threads that wait on a busy machine sleep instead of spinning: on 2 cores shared
+# with other work, spinning wastes up to half the CPU of a step (docs/TRAINING_LOG.md,
+# session 6). Set before torch loads its OpenMP runtime; an explicit setting wins.
+os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import signal  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from orstereo_ros.errors import CheckpointError  # noqa: E402
+from orstereo_ros.model.config import MODEL_PROFILES  # noqa: E402
+from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS  # noqa: E402
+from orstereo_ros.training.data import SampleConfig  # noqa: E402
+from orstereo_ros.training.loop import TrainConfig, Trainer  # noqa: E402
 
 # Settings of one invocation or one machine: never taken from a saved run.
 NOT_RESUMED = frozenset({'run_dir', 'minutes', 'device', 'threads', 'workers', 'no_amp',

@@ -133,15 +133,26 @@ class BagMetadata:
             )
         except BagError as err:
             raise BagError(f'{source}: {err}') from err
-        except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        except (yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError) as err:
             raise BagError(f'{source}: not a valid rosbag2 metadata file: {err!r}') from err
 
     @classmethod
     def load(cls, path: str | Path) -> BagMetadata:
-        """Read a metadata.yaml file."""
+        """Read a metadata.yaml file.
+
+        Raises:
+            BagError: unreadable, not UTF-8 text (a binary or damaged file), or not valid.
+        """
         path = Path(path)
         try:
-            text = path.read_text(encoding='utf-8')
+            data = path.read_bytes()
         except OSError as err:
             raise BagError(f'cannot read {path}: {err}') from err
+        try:
+            text = data.decode('utf-8')
+        except UnicodeDecodeError as err:
+            msg = (f'{path}: not a valid rosbag2 metadata file: not UTF-8 text (byte '
+                   f'{data[err.start]:#04x} at byte offset {err.start}); a binary or damaged '
+                   f'file')
+            raise BagError(msg) from None
         return cls.from_yaml(text, str(path))

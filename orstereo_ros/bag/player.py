@@ -38,11 +38,15 @@ class PlayStats:
     passes: int = 0
     seconds: float = 0.0
     per_topic: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)  # topic -> why it was not played
 
     def line(self) -> str:
         """One-line summary."""
-        return (f'published {self.messages} messages on {len(self.per_topic)} topics in '
+        text = (f'published {self.messages} messages on {len(self.per_topic)} topics in '
                 f'{self.seconds:.2f} s ({self.passes} pass{"es" if self.passes != 1 else ""})')
+        if self.skipped:
+            text += f'; skipped {len(self.skipped)} topics: {", ".join(sorted(self.skipped))}'
+        return text
 
 
 def _resolve(name: str) -> str:
@@ -51,28 +55,45 @@ def _resolve(name: str) -> str:
 
 def play(node: Any, reader: BagReader, options: PlayOptions | None = None, *,
          should_stop: Callable[[], bool] = lambda: False,
-         on_message: Callable[[str], None] | None = None) -> PlayStats:
+         on_message: Callable[[str], None] | None = None,
+         on_skip: Callable[[str, str], None] | None = None) -> PlayStats:
     """Publish `reader`'s messages from `node`, sleeping so that log-time gaps / rate elapse.
 
     Raw CDR payloads are published as recorded (no decode). Each topic gets the QoS
-    `ros2 bag play` would offer for its recorded offers.
+    `ros2 bag play` would offer for its recorded offers. A topic whose type is not installed
+    here (rclpy needs the type to publish) is skipped: on_skip(topic, reason) is called before
+    playback starts, and it is listed in stats.skipped; the other topics are played.
 
     Raises:
-        BagError: a topic's type is not installed, or the bag is damaged (after publishing
+        BagError: no selected topic can be played, or the bag is damaged (after publishing
             what was readable before the damage).
     """
     options = options or PlayOptions()
     if options.rate <= 0:
         raise BagError(f'rate must be > 0, got {options.rate}')
     topics = reader.topics
+    if not topics and reader.damage:
+        raise reader.damage[0]  # damaged before its first channel: nothing to play
     selected = reader._resolve_topics(options.topics) if options.topics else set(topics)
     publishers = {}
+    skipped: dict[str, str] = {}
     for name in sorted(selected):
         info = topics[name]
-        cls = message_class(info.type)
+        try:
+            cls = message_class(info.type)
+        except BagError as err:
+            skipped[name] = str(err)
+            if on_skip is not None:
+                on_skip(name, str(err))
+            continue
         out = _resolve(options.remap.get(name, options.remap.get(_resolve(name), name)))
         publishers[name] = node.create_publisher(
             cls, out, playback_profile(info.qos_profiles).to_rclpy())
+    if not publishers and skipped:
+        msg = (f'no topic of {reader.path} can be played: '
+               + '; '.join(f'{t}: {why}' for t, why in sorted(skipped.items())))
+        raise BagError(msg)
+    selected = set(publishers)
     clock_pub = None
     if options.clock_hz > 0:
         from rclpy.qos import QoSProfile
@@ -84,7 +105,7 @@ def play(node: Any, reader: BagReader, options: PlayOptions | None = None, *,
         _sleep_until(time.monotonic() + options.delay_s, should_stop)
     first, _ = reader.time_range()
     start_ns = first + round(options.start_offset_s * 1e9)
-    stats = PlayStats(per_topic={name: 0 for name in publishers})
+    stats = PlayStats(per_topic={name: 0 for name in publishers}, skipped=skipped)
     began = time.monotonic()
     last_clock = [0.0]
 

@@ -12,13 +12,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from orstereo_ros.bag.qos import RELIABLE
-from orstereo_ros.bag.reader import BagMessage, BagReader, TopicInfo
+from orstereo_ros.bag.reader import BagMessage, BagReader, TopicInfo, read_custom_data
+from orstereo_ros.bag.signals import signals_held
 from orstereo_ros.bag.writer import BagWriter, Compression
 from orstereo_ros.errors import BagError, OrstereoError
 
 __all__ = [
-    'Frame', 'FramePairer', 'OUTPUT_TOPICS', 'ProcessOptions', 'ProcessSummary', 'StereoTopics',
-    'find_stereo_topics', 'process_bag',
+    'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'OUTPUT_TOPICS', 'STATUS_KEY', 'Frame',
+    'FramePairer', 'ProcessOptions', 'ProcessSummary', 'StereoTopics', 'find_stereo_topics',
+    'is_output_bag', 'process_bag',
 ]
 
 IMAGE = 'sensor_msgs/msg/Image'
@@ -26,6 +28,25 @@ CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 # Preferred left image names, best first (stereo_image_proc subscribes to image_rect).
 _IMAGE_NAMES = ('image_rect', 'image_rect_color', 'image_rect_mono', 'image_raw', 'image')
 OUTPUT_TOPICS = ('disparity', 'occlusion', 'points2')
+# Every output bag carries these rosbag2 custom_data keys (metadata.yaml, and the MCAP 'rosbag2'
+# record of a bare .mcap): OUTPUT_KEY marks it as ours, so that a rerun over a folder skips it.
+OUTPUT_KEY = 'orstereo_ros.output'      # 'process_bag'
+STATUS_KEY = 'orstereo_ros.status'      # 'complete' | 'interrupted' | 'partial'
+INPUT_KEY = 'orstereo_ros.input'        # the input bag's path
+FRAMES_KEY = 'orstereo_ros.frames'      # frames processed
+FAILURES_KEY = 'orstereo_ros.failures'  # failures counted (complete outputs only)
+_MAX_LISTED_DECODE_ERRORS = 10
+
+
+def is_output_bag(path: str | os.PathLike[str]) -> bool:
+    """True when `path` is a bag written by process_bag (its custom_data has OUTPUT_KEY).
+
+    A bag whose metadata cannot be read is not ours: False.
+    """
+    try:
+        return read_custom_data(path).get(OUTPUT_KEY) == 'process_bag'
+    except OrstereoError:
+        return False
 
 
 class StereoTopics(NamedTuple):
@@ -135,12 +156,16 @@ class FramePairer:
     """Pairs left/right images by header stamp (exact, or nearest within slop_ns) and attaches
     the camera_info with the same stamp (or the latest one before it).
 
+    A frame waits for the camera_info of its own stamp until `info_wait` later frames are
+    paired; then it takes the latest camera_info before it (the first one when all are later),
+    so that a camera_info recorded once or sparsely (latched) does not hold every frame back.
     Unpaired images are counted, never dropped silently: see `unmatched()`.
     """
 
     topics: StereoTopics
     slop_ns: int = 0
     queue_size: int = 100
+    info_wait: int = 2
     _pending: dict[str, dict[int, Any]] = field(default_factory=lambda: {'l': {}, 'r': {}})
     _infos: dict[str, dict[int, Any]] = field(default_factory=lambda: {'l': {}, 'r': {}})
     _ready: list[tuple[int, Any, Any]] = field(default_factory=list)
@@ -219,6 +244,9 @@ class FramePairer:
         while self._ready:
             stamp, left, right = self._ready[0]
             li, ri = self._info_for('l', stamp, final), self._info_for('r', stamp, final)
+            if not final and len(self._ready) > self.info_wait:
+                li = self._info_for('l', stamp, True) if li is None else li
+                ri = self._info_for('r', stamp, True) if ri is None else ri
             if li is None or ri is None:
                 if not final:
                     break
@@ -295,13 +323,15 @@ def process_frame(backend: Any, frame: Frame, options: ProcessOptions
         OrstereoError: bad input (calibration, encoding, sizes) or a backend failure.
     """
     from orstereo_ros.geometry import StereoGeometry
-    from orstereo_ros.ros.image_codec import image_to_rgb
+    from orstereo_ros.ros.image_codec import image_to_rgb, make_header
     from orstereo_ros.ros.messages import make_disparity_image, make_point_cloud
 
     geometry = StereoGeometry.from_camera_info(frame.left_info, frame.right_info)
     left, right = image_to_rgb(frame.left), image_to_rgb(frame.right)
     result = backend.infer(left, right)
-    header = frame.left_info.header
+    # The left image's stamp and frame_id (as the live node): a camera_info recorded once, or
+    # sparsely, has a stamp of its own that is not the frame's.
+    header = make_header(frame.left.header)
     out = {'disparity': make_disparity_image(result.disparity, geometry, header,
                                              max_disparity=options.max_disparity),
            'occlusion': _occlusion_image(result.occlusion, header)}
@@ -329,19 +359,35 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
 
     The output holds the copied inputs (options.inputs) plus `<ns>/disparity`
     (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8 Image) and `<ns>/points2`
-    (PointCloud2), stamped like the left camera_info. It is finished and valid also when
-    the input is damaged part way (everything readable before the damage is processed;
-    the damage is in summary.errors) or when processing raises.
+    (PointCloud2), each with the header (stamp, frame_id) of its left image. Its custom_data
+    marks it as ours (OUTPUT_KEY) with STATUS_KEY 'complete', or 'interrupted' (Ctrl-C,
+    SIGTERM) / 'partial' (an exception) with the frames processed until then; it is a finished,
+    valid bag in every case (see BagWriter), also when the input is damaged part way
+    (everything readable before the damage is processed; the damage is in summary.errors).
+    A message that cannot be decoded is a counted failure, named in summary.errors, and the
+    frames after it are processed.
 
     Args:
         topics: optional explicit names: left_image, right_image, left_info, right_info.
         backend: a ready backend (else built from options.backend / backend_options).
         log: where per-frame failures are reported.
+
+    Raises:
+        BagError: the input cannot be opened, holds no stereo pair, or the output cannot be
+            written (disk full: the unfinished output is removed).
     """
     options = options or ProcessOptions()
     summary = ProcessSummary(Path(input_path), Path(output_path))
     with BagReader(input_path, on_error='stop') as reader:
-        stereo = find_stereo_topics(reader.topics, source=str(input_path), **(topics or {}))
+        try:
+            stereo = find_stereo_topics(reader.topics, source=str(input_path),
+                                        **(topics or {}))
+        except BagError as err:
+            if not reader.damage:
+                raise
+            msg = (f'{reader.damage[0]}; the part before the damage holds no usable stereo '
+                   f'pair ({len(reader.topics)} topics)')
+            raise BagError(msg) from err
         if backend is None:
             from orstereo_ros.engine import create_backend
 
@@ -361,36 +407,66 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 f'unpaired images will be reported')
         pairer = FramePairer(stereo, slop_ns=options.slop_ns)
         read_topics = set(copied) | set(stereo[:4])
+        marker = {OUTPUT_KEY: 'process_bag', STATUS_KEY: 'partial',
+                  INPUT_KEY: str(input_path)}
+        decode_errors: list[BagError] = []
         with BagWriter(output_path, compression=options.compression,
-                       metadata_yaml=options.metadata_yaml) as writer:
-            for name in copied:
-                _copy_topic(writer, all_topics[name])
-            bar = _progress(min(counts), str(summary.input.name), options.progress)
+                       metadata_yaml=options.metadata_yaml, custom_data=marker) as writer:
+            bar: Any = _NoBar()
             try:
-                for item in reader.messages(read_topics):
+                for name in copied:
+                    _copy_topic(writer, all_topics[name])
+                bar = _progress(min(counts), str(summary.input.name), options.progress)
+                # Raw payloads: copied topics are written as recorded, and the stereo topics
+                # are decoded one message at a time, so that a bad payload costs one message.
+                for item in reader.messages(read_topics, decode=False):
                     if item.topic in copied:
                         writer.write_serialized(item.topic, item.data, item.log_time_ns,
                                                 item.publish_time_ns)
                     if item.topic in stereo[:4]:
+                        try:
+                            item = item._replace(msg=reader.decode(item))
+                        except BagError as err:
+                            decode_errors.append(err)
+                            if len(decode_errors) <= _MAX_LISTED_DECODE_ERRORS:
+                                log(f'skipped: {err}')
+                            continue
                         for frame in pairer.feed(item):
                             _process(backend, frame, options, stereo, writer, summary, log)
                             bar.update(1)
                 for frame in pairer.finish():
                     _process(backend, frame, options, stereo, writer, summary, log)
                     bar.update(1)
+                writer.custom_data[STATUS_KEY] = 'complete'
+            except KeyboardInterrupt:
+                writer.custom_data[STATUS_KEY] = 'interrupted'
+                raise
             finally:
                 bar.close()
-        for side, name in (('l', 'left'), ('r', 'right')):
-            stamps = pairer.unmatched()[side]
-            if stamps:
-                summary.failures += len(stamps)
-                summary.errors.append(
-                    f'{len(stamps)} {name} images had no partner with a matching stamp '
-                    f'(first at {stamps[0]} ns); use --slop to pair approximately')
-        summary.failures += len(pairer.errors)
-        summary.errors.extend(pairer.errors)
-        summary.errors.extend(str(err) for err in reader.errors)
+                writer.custom_data[FRAMES_KEY] = str(summary.frames)
+            _add_failures(summary, pairer, decode_errors, reader.errors)
+            writer.custom_data[FAILURES_KEY] = str(summary.failures)
     return summary
+
+
+def _add_failures(summary: ProcessSummary, pairer: FramePairer, decode_errors: list[BagError],
+                  damage: list[BagError]) -> None:
+    """Count and name what was lost: unpaired images, frames without camera_info, undecodable
+    messages (the first few named), damage."""
+    for side, name in (('l', 'left'), ('r', 'right')):
+        stamps = pairer.unmatched()[side]
+        if stamps:
+            summary.failures += len(stamps)
+            summary.errors.append(
+                f'{len(stamps)} {name} images had no partner with a matching stamp '
+                f'(first at {stamps[0]} ns); use --slop to pair approximately')
+    summary.failures += len(pairer.errors) + len(decode_errors)
+    summary.errors.extend(pairer.errors)
+    summary.errors.extend(str(err) for err in decode_errors[:_MAX_LISTED_DECODE_ERRORS])
+    if len(decode_errors) > _MAX_LISTED_DECODE_ERRORS:
+        summary.errors.append(f'{len(decode_errors) - _MAX_LISTED_DECODE_ERRORS} more '
+                              f'messages could not be decoded')
+    summary.errors.extend(str(err) for err in damage)
 
 
 def _process(backend: Any, frame: Frame, options: ProcessOptions, stereo: StereoTopics,
@@ -402,10 +478,11 @@ def _process(backend: Any, frame: Frame, options: ProcessOptions, stereo: Stereo
         summary.failures += 1
         log(f'frame at stamp {frame.stamp_ns} ns failed: {err}')
         return
-    for name, msg in outputs.items():
-        writer.write(stereo.output(name), msg, frame.stamp_ns)
-    summary.seconds.append(time.perf_counter() - start)
-    summary.frames += 1
+    with signals_held():  # all outputs of a frame, or none of them, and the count with them
+        for name, msg in outputs.items():
+            writer.write(stereo.output(name), msg, frame.stamp_ns)
+        summary.seconds.append(time.perf_counter() - start)
+        summary.frames += 1
 
 
 class _NoBar:

@@ -13,6 +13,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, Literal, NamedTuple
 
+import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
@@ -22,13 +23,19 @@ from mcap.stream_reader import breakup_chunk
 from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata
 from orstereo_ros.bag.msgdefs import interface_file, message_class
 from orstereo_ros.bag.qos import QosProfile, parse_profiles
+from orstereo_ros.bag.signals import signals_held
 from orstereo_ros.errors import BagError
 
-__all__ = ['BagMessage', 'BagReader', 'Decoder', 'OnError', 'TopicInfo', 'bag_files']
+__all__ = [
+    'BagMessage', 'BagReader', 'Decoder', 'OnError', 'TopicInfo', 'bag_files', 'read_custom_data',
+    'split_bag_files',
+]
 
 OnError = Literal['raise', 'stop', 'skip']
 Decoder = Literal['auto', 'installed', 'schema']
 MAGIC = b'\x89MCAP0\r\n'
+_OPCODES = frozenset(int(op) for op in Opcode)
+_USER_OPCODES = 0x80  # 0x80..0xff are user records, which readers skip
 _SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
 
 
@@ -77,11 +84,35 @@ class _Pending:
     offset: int = field(compare=False)
 
 
+def split_bag_files(folder: str | os.PathLike[str]) -> list[Path] | None:
+    """The files of a rosbag2 bag folder without its metadata.yaml, in split order.
+
+    rosbag2 names the files of a bag folder '<folder>_0.mcap', '<folder>_1.mcap', ... and
+    writes metadata.yaml when it closes, so a recording that was killed has the files only.
+    Returns those files when every .mcap in `folder` has that name and the indexes run 0..n-1;
+    None otherwise (bare .mcap files in a folder are separate bags).
+    """
+    folder = Path(folder)
+    pattern = re.compile(rf'^{re.escape(folder.name)}_(\d+)\.mcap$')
+    indexed = {}
+    for file in folder.glob('*.mcap'):
+        match = pattern.match(file.name)
+        if match is None or not file.is_file():
+            return None
+        indexed[int(match.group(1))] = file
+    if not indexed or sorted(indexed) != list(range(len(indexed))):
+        return None
+    return [indexed[i] for i in range(len(indexed))]
+
+
 def bag_files(path: str | os.PathLike[str]) -> tuple[list[Path], BagMetadata | None]:
-    """Storage files of a bag: a bare .mcap, a folder with metadata.yaml, or a folder of .mcap.
+    """Storage files of a bag: a bare .mcap; a folder with metadata.yaml (a split bag when it
+    lists several files); a folder without one holding rosbag2-named files (`split_bag_files`)
+    or a single .mcap.
 
     Raises:
-        BagError: the path does not exist, lists missing files, or holds no .mcap file.
+        BagError: the path does not exist, lists missing files, holds no .mcap file, or holds
+            several unrelated .mcap files (separate bags: open each one).
     """
     path = Path(path)
     if path.is_file():
@@ -107,10 +138,46 @@ def bag_files(path: str | os.PathLike[str]) -> tuple[list[Path], BagMetadata | N
                 raise BagError(f'{meta_path} lists {rel!r}, which does not exist in {path}')
             files.append(found)
         return files, meta
-    files = sorted(path.glob('*.mcap'))
+    split = split_bag_files(path)
+    if split is not None:
+        return split, None
+    files = sorted(p for p in path.glob('*.mcap') if p.is_file())
     if not files:
         raise BagError(f'{path} is not a bag: no {METADATA_FILE} and no .mcap file in it')
+    if len(files) > 1:
+        names = ', '.join(p.name for p in files[:4]) + (', ...' if len(files) > 4 else '')
+        msg = (f'{path} is not one bag: it holds {len(files)} .mcap files ({names}) and no '
+               f'{METADATA_FILE}, so they are separate bags; open each file (a split bag has a '
+               f'{METADATA_FILE} listing its files, or rosbag2 names {path.name}_0.mcap, '
+               f'{path.name}_1.mcap, ...)')
+        raise BagError(msg)
     return files, None
+
+
+def read_custom_data(path: str | os.PathLike[str]) -> dict[str, str]:
+    """rosbag2 custom_data of a bag: from its metadata.yaml, else from the 'rosbag2' metadata
+    record of its first MCAP file (read through the summary index, so only that record is read).
+
+    Raises:
+        BagError: not a bag, or its metadata cannot be read.
+    """
+    files, meta = bag_files(path)
+    if meta is not None:
+        return dict(meta.custom_data)
+    try:
+        with open(files[0], 'rb') as f:
+            reader = SeekingReader(f)
+            if reader.get_summary() is None:
+                return {}
+            for record in reader.iter_metadata():
+                if record.name == 'rosbag2' and 'serialized_metadata' in record.metadata:
+                    root = yaml.safe_load(record.metadata['serialized_metadata']) or {}
+                    info = root.get('rosbag2_bagfile_information', root)
+                    return {str(k): str(v) for k, v in (info.get('custom_data') or {}).items()}
+    except Exception as err:  # noqa: BLE001  (any mcap/yaml failure: unreadable metadata)
+        raise BagError(f'{files[0]}: cannot read its metadata ({type(err).__name__}: '
+                       f'{err})') from err
+    return {}
 
 
 class _McapFile:
@@ -186,6 +253,10 @@ class _McapFile:
         if len(head) < 9:
             raise self._damaged(offset, 'truncated record header')
         opcode, length = struct.unpack('<BQ', head)
+        if opcode < _USER_OPCODES and opcode not in _OPCODES:
+            what = (f'invalid record opcode {opcode:#04x} (not an MCAP record: garbage or '
+                    f'overwritten data)')
+            raise self._damaged(offset, what)
         if length > self.size - offset - 9:
             what = (f'truncated {_opcode_name(opcode)} record (needs {length} bytes, '
                     f'{self.size - offset - 9} left)')
@@ -220,6 +291,10 @@ class _McapFile:
         try:
             while True:
                 opcode, body, next_offset = self._read_record(offset)
+                if offset == len(MAGIC) and opcode != Opcode.HEADER:
+                    what = (f'expected the HEADER record after the magic, found a '
+                            f'{_opcode_name(opcode)} record')
+                    raise self._damaged(offset, what)
                 if opcode == Opcode.FOOTER:
                     break
                 if opcode == Opcode.SCHEMA:
@@ -373,7 +448,7 @@ class BagReader:
             msg = None
             if decode:
                 try:
-                    msg = self._decode(mfile, pending.channel_id, pending.data)
+                    msg = self._decode(mfile, pending.channel_id, pending.data, pending.log_time)
                 except BagError as err:
                     if self._handle(err):
                         return
@@ -474,16 +549,34 @@ class BagReader:
             yield heapq.heappop(heap)
 
     # -- decoding --------------------------------------------------------------------------------
-    def _decode(self, mfile: _McapFile, channel_id: int, data: bytes) -> Any:
+    def decode(self, message: BagMessage) -> Any:
+        """The message object of a BagMessage read with `messages(decode=False)`.
+
+        Decoding one message at a time lets a caller count a bad payload and go on.
+
+        Raises:
+            BagError: the payload cannot be decoded (the error names the topic, type, log
+                time and size), or its type is neither installed nor described by the bag.
+        """
+        for mfile in self._files:
+            for channel_id, ch in mfile.channels.items():
+                if ch.topic == message.topic and ch.type == message.type:
+                    return self._decode(mfile, channel_id, message.data, message.log_time_ns)
+        raise BagError(f'topic {message.topic!r} of type {message.type} is not in {self.path}')
+
+    def _decode(self, mfile: _McapFile, channel_id: int, data: bytes,
+                log_time: int | None = None) -> Any:
         key = (mfile.index, channel_id)
         decoder = self._decoders.get(key)
         ch = mfile.channels[channel_id]
         if decoder is None:
             decoder = self._decoders[key] = self._make_decoder(mfile, ch)
         try:
-            return decoder(data)
+            with signals_held():  # a signal must not come out as a decode error
+                return decoder(data)
         except Exception as err:  # noqa: BLE001  (any CDR failure: a bad payload)
-            msg = (f'{mfile.path}: cannot decode a {ch.type} message on {ch.topic} '
+            when = f' at log time {log_time} ns' if log_time is not None else ''
+            msg = (f'{mfile.path}: cannot decode a {ch.type} message on {ch.topic}{when} '
                    f'({len(data)} bytes): {type(err).__name__}: {err}')
             raise BagError(msg) from err
 

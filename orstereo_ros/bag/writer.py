@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import errno
 import os
+import secrets
+import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
 from mcap.writer import CompressionType, Writer
@@ -17,11 +22,23 @@ from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata, FileInfo, Topi
 from orstereo_ros.bag.msgdefs import full_definition_text, normalize_type_name, type_hash
 from orstereo_ros.bag.msgdefs import type_name_of as _type_name_of
 from orstereo_ros.bag.qos import RELIABLE, QosProfile, dump_profiles
+from orstereo_ros.bag.signals import signals_held
 from orstereo_ros.errors import BagError
 
-__all__ = ['BagWriter', 'Compression', 'stamp_ns']
+__all__ = [
+    'TEMPORARY_MARK', 'BagWriter', 'Compression', 'is_temporary', 'stamp_ns',
+]
 
 LIBRARY = 'orstereo_ros bag writer (python mcap)'
+# A bag is written as '<name>.incomplete-<pid>-<hex>' beside its final path and renamed when
+# finished; a leftover of that name is what a killed (SIGKILL, power loss) writer leaves.
+TEMPORARY_MARK = '.incomplete-'
+_T = TypeVar('_T')
+
+
+def is_temporary(path: str | os.PathLike[str]) -> bool:
+    """True for the temporary name of a bag still being written (or left by a killed writer)."""
+    return TEMPORARY_MARK in Path(path).name
 
 
 class Compression(enum.Enum):
@@ -64,14 +81,24 @@ class BagWriter:
     `<name>_0.mcap` and a version-9 `metadata.yaml`. Either way the MCAP file carries a
     'rosbag2' metadata record, so `ros2 bag info/play` works on the file alone.
 
-    Use as a context manager: the file is finished (summary, indexes, metadata) on exit, also
-    when the block raises, so a crash part way still leaves a valid bag of what was written.
+    The bag is written under a temporary name beside `path` (`<name>.incomplete-<pid>-<hex>`,
+    see `is_temporary`) and renamed to `path` once finished: the MCAP summary first, then
+    metadata.yaml, then the rename. So `path` either does not exist or holds a complete bag
+    whose metadata.yaml matches its MCAP file. SIGINT/SIGTERM are held while a message is
+    written and while the bag closes (delivered right after), so a signal never cuts a record.
+
+    Use as a context manager: the file is finished on exit, also when the block raises, so an
+    exception or Ctrl-C part way still leaves a valid bag of what was written (set
+    `custom_data` before the block ends to mark it, e.g. as partial). A failed write (disk
+    full, I/O error) removes the temporary output and raises BagError naming the path.
 
     Args:
         path: output file ('x.mcap') or folder; must not exist.
         compression: chunk compression (Compression or 'none' | 'zstd' | 'lz4').
         chunk_size: target uncompressed chunk size in bytes.
         metadata_yaml: write metadata.yaml in folder mode (default True).
+        custom_data: rosbag2 custom_data (str -> str) stored in metadata.yaml and in the MCAP
+            'rosbag2' record; `writer.custom_data` can still be changed until close().
 
     Raises:
         BagError: the path exists, or cannot be created.
@@ -79,7 +106,8 @@ class BagWriter:
 
     def __init__(self, path: str | os.PathLike[str], *,
                  compression: Compression | str = Compression.NONE,
-                 chunk_size: int = 4 * 1024 * 1024, metadata_yaml: bool = True) -> None:
+                 chunk_size: int = 4 * 1024 * 1024, metadata_yaml: bool = True,
+                 custom_data: dict[str, str] | None = None) -> None:
         self.path = Path(path)
         if self.path.exists() or self.path.is_symlink():
             msg = f'refusing to overwrite {self.path}: it already exists'
@@ -92,23 +120,43 @@ class BagWriter:
             raise BagError(msg) from None
         self.is_folder = self.path.suffix != '.mcap'
         self._metadata_yaml = metadata_yaml and self.is_folder
-        try:
-            if self.is_folder:
-                self.path.mkdir(parents=True)
-                self.mcap_path = self.path / f'{self.path.name}_0.mcap'
-            else:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                self.mcap_path = self.path
-            self._file = open(self.mcap_path, 'xb')  # noqa: SIM115  (closed in close())
-        except OSError as err:
-            raise BagError(f'cannot create bag {self.path}: {err}') from err
-        self._writer = Writer(self._file, chunk_size=chunk_size,
-                              compression=_MCAP_COMPRESSION[self.compression])
-        self._writer.start(profile='ros2', library=LIBRARY)
+        self.custom_data: dict[str, str] = dict(custom_data or {})
+        self.closed = False
+        self.message_count = 0
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, _Topic] = {}
-        self.message_count = 0
-        self.closed = False
+        self._created = False  # True once the temporary output is ours to remove
+        self.temporary_path = self.path.with_name(
+            f'{self.path.name}{TEMPORARY_MARK}{os.getpid()}-{secrets.token_hex(3)}')
+        if self.is_folder:
+            self.mcap_path = self.path / f'{self.path.name}_0.mcap'
+            self._file_path = self.temporary_path / self.mcap_path.name
+        else:
+            self.mcap_path = self.path
+            self._file_path = self.temporary_path
+        try:
+            with signals_held():
+                try:
+                    self.path.parent.mkdir(parents=True, exist_ok=True)
+                    if self.is_folder:
+                        self.temporary_path.mkdir()
+                        self._created = True
+                    self._file = open(self._file_path, 'xb')  # noqa: SIM115  (see close())
+                    self._created = True
+                except OSError as err:
+                    self._remove_temporary()
+                    raise BagError(f'cannot create bag {self.path}: {err}') from err
+                self._writer = Writer(self._file, chunk_size=chunk_size,
+                                      compression=_MCAP_COMPRESSION[self.compression])
+                self._guarded(lambda: self._writer.start(profile='ros2', library=LIBRARY))
+        except KeyboardInterrupt:
+            # A signal held during the set-up: no one will close this writer.
+            self.closed = True
+            if hasattr(self, '_file'):
+                with contextlib.suppress(OSError):
+                    self._file.close()
+            self._remove_temporary()
+            raise
 
     # -- topics --------------------------------------------------------------------------------
     def add_topic(self, topic: str, type_name: str,
@@ -140,19 +188,26 @@ class BagWriter:
             else list(qos)
         type_hash_value = type_hash(type_name) if topic_type_hash is None else topic_type_hash
         schema_key = f'{type_name}\0{encoding}\0{definition}'
+        text = None
         if schema_key not in self._schemas:
             text = full_definition_text(type_name) if definition is None else definition
-            self._schemas[schema_key] = self._writer.register_schema(
-                name=type_name, encoding=encoding, data=text.encode('utf-8'))
         metadata = {'offered_qos_profiles': dump_profiles(profiles)}
         if type_hash_value:
             metadata['topic_type_hash'] = type_hash_value
-        channel_id = self._writer.register_channel(
-            topic=topic, message_encoding='cdr', schema_id=self._schemas[schema_key],
-            metadata=metadata)
-        self._topics[topic] = _Topic(channel_id, TopicMetadata(
-            name=topic, type=type_name, offered_qos_profiles=profiles,
-            type_description_hash=type_hash_value))
+
+        def register() -> int:
+            if text is not None:
+                self._schemas[schema_key] = self._writer.register_schema(
+                    name=type_name, encoding=encoding, data=text.encode('utf-8'))
+            return self._writer.register_channel(
+                topic=topic, message_encoding='cdr', schema_id=self._schemas[schema_key],
+                metadata=metadata)
+
+        with signals_held():  # the channel and its entry in metadata.yaml, or neither
+            channel_id = self._guarded(register)
+            self._topics[topic] = _Topic(channel_id, TopicMetadata(
+                name=topic, type=type_name, offered_qos_profiles=profiles,
+                type_description_hash=type_hash_value))
 
     # -- messages ------------------------------------------------------------------------------
     def write(self, topic: str, msg: Any, log_time_ns: int | None = None,
@@ -178,7 +233,11 @@ class BagWriter:
 
     def write_serialized(self, topic: str, data: bytes, log_time_ns: int,
                          publish_time_ns: int | None = None) -> None:
-        """Write an already-serialised CDR payload on a registered topic."""
+        """Write an already-serialised CDR payload on a registered topic.
+
+        Raises:
+            BagError: unknown topic, negative time, or a failed write (the output is removed).
+        """
         self._check_open()
         topic = _qualify(topic)
         entry = self._topics.get(topic)
@@ -187,15 +246,17 @@ class BagWriter:
         log_time_ns = int(log_time_ns)
         if log_time_ns < 0:
             raise BagError(f'negative log time {log_time_ns} on {topic}')
-        self._writer.add_message(
-            channel_id=entry.channel_id, log_time=log_time_ns, data=data,
-            publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
-            sequence=0)
-        entry.meta.message_count += 1
-        entry.first_ns = log_time_ns if entry.first_ns is None else min(entry.first_ns,
-                                                                        log_time_ns)
-        entry.last_ns = log_time_ns if entry.last_ns is None else max(entry.last_ns, log_time_ns)
-        self.message_count += 1
+        publish = log_time_ns if publish_time_ns is None else int(publish_time_ns)
+        with signals_held():  # the record and its count, or neither
+            self._guarded(lambda: self._writer.add_message(
+                channel_id=entry.channel_id, log_time=log_time_ns, data=data,
+                publish_time=publish, sequence=0))
+            entry.meta.message_count += 1
+            entry.first_ns = log_time_ns if entry.first_ns is None else min(entry.first_ns,
+                                                                            log_time_ns)
+            entry.last_ns = log_time_ns if entry.last_ns is None else max(entry.last_ns,
+                                                                          log_time_ns)
+            self.message_count += 1
 
     # -- finishing -----------------------------------------------------------------------------
     def metadata(self) -> BagMetadata:
@@ -209,23 +270,46 @@ class BagWriter:
             topics=[t.meta for t in self._topics.values()],
             relative_file_paths=[name],
             files=[FileInfo(name, start, duration, self.message_count)],
-            starting_time_ns=start, duration_ns=duration, message_count=self.message_count)
+            starting_time_ns=start, duration_ns=duration, message_count=self.message_count,
+            custom_data=dict(self.custom_data))
 
     def close(self) -> None:
-        """Finish the MCAP file (summary, indexes) and write metadata.yaml. Idempotent."""
+        """Finish the bag and give it its final name. Idempotent.
+
+        In this order, with SIGINT/SIGTERM held: the MCAP summary and indexes, flushed to disk;
+        metadata.yaml (folder mode); the rename of the temporary output to `path`.
+
+        Raises:
+            BagError: the bag could not be finished (disk full, ...); nothing is left at
+                `path` and the temporary output is removed.
+        """
         if self.closed:
             return
-        self.closed = True
-        meta = self.metadata()
-        try:
+        with signals_held():
+            self._check_open()
+            meta = self.metadata()
             inner = meta.to_dict()['rosbag2_bagfile_information']
-            self._writer.add_metadata('rosbag2', {'serialized_metadata': yaml.safe_dump(
-                inner, sort_keys=False, default_flow_style=False)})
-            self._writer.finish()
-        finally:
-            self._file.close()
+            self._guarded(lambda: self._finish(meta, inner))
+            self.closed = True
+
+    def _finish(self, meta: BagMetadata, inner: dict[str, Any]) -> None:
+        self._writer.add_metadata('rosbag2', {'serialized_metadata': yaml.safe_dump(
+            inner, sort_keys=False, default_flow_style=False)})
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
         if self._metadata_yaml:
-            (self.path / METADATA_FILE).write_text(meta.to_yaml(), encoding='utf-8')
+            target = self.temporary_path / METADATA_FILE
+            with open(target, 'x', encoding='utf-8') as f:
+                f.write(meta.to_yaml())
+                f.flush()
+                os.fsync(f.fileno())
+        if self.path.exists() or self.path.is_symlink():
+            msg = f'{self.path} appeared while the bag was written; it is left as it was'
+            raise FileExistsError(errno.EEXIST, msg)
+        os.rename(self.temporary_path, self.path)
+        _fsync_dir(self.path.parent)
 
     def __enter__(self) -> BagWriter:
         return self
@@ -237,6 +321,45 @@ class BagWriter:
     def _check_open(self) -> None:
         if self.closed:
             raise BagError(f'bag {self.path} is closed')
+
+    def _guarded(self, operation: Callable[[], _T]) -> _T:
+        """Run a file operation with signals held; on OSError remove the output, raise BagError."""
+        with signals_held():
+            try:
+                return operation()
+            except OSError as err:
+                self.closed = True
+                with contextlib.suppress(OSError):
+                    self._file.close()
+                self._remove_temporary()
+                why = err.strerror or str(err)
+                code = f'{errno.errorcode[err.errno]}, ' if err.errno in errno.errorcode else ''
+                msg = (f'cannot write bag {self.path}: {why} ({code}while writing '
+                       f'{self._file_path}); the unfinished output was removed')
+                raise BagError(msg) from err
+
+    def _remove_temporary(self) -> None:
+        if not self._created:
+            return
+        if self.temporary_path.is_dir() and not self.temporary_path.is_symlink():
+            shutil.rmtree(self.temporary_path, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                self.temporary_path.unlink()
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make a rename in `path` durable (best effort: not every filesystem allows it)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _qualify(topic: str) -> str:

@@ -73,3 +73,51 @@ def test_replay_rate_factor_shortens_playback(tmp_path, rate):
     assert match, replay.stdout
     # 2 s of bag at 4x: 0.5 s of playback.
     assert 0.5 <= float(match.group(1)) < 1.0
+
+
+def test_replay_plays_the_topics_it_can_and_names_those_whose_type_is_not_installed(tmp_path):
+    import struct
+
+    from mcap.writer import Writer
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    bag = tmp_path / 'mixed.mcap'
+    with open(bag, 'wb') as f:  # the plain mcap writer, as a foreign recorder would
+        writer = Writer(f)
+        writer.start(profile='ros2', library='plain mcap writer (test)')
+        string = writer.register_schema('std_msgs/msg/String', 'ros2msg', b'string data\n')
+        gadget = writer.register_schema('acme_msgs/msg/Gadget', 'ros2msg', b'int32 x\n')
+        chatter = writer.register_channel('/chatter', 'cdr', string)
+        odd = writer.register_channel('/gadget', 'cdr', gadget)
+        for i in range(3):
+            t = 10**18 + i * 10_000_000
+            writer.add_message(chatter, log_time=t, publish_time=t,
+                               data=serialize_message(String(data=f'hello {i}')))
+            writer.add_message(odd, log_time=t, publish_time=t,
+                               data=b'\x00\x01\x00\x00' + struct.pack('<i', i))
+        writer.finish()
+    replay = subprocess.run(
+        [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress'],
+        env=_env(69), capture_output=True, text=True, timeout=60)
+    assert replay.returncode == 0, replay.stderr
+    assert "replay: skipping /gadget: unknown message type 'acme_msgs/msg/Gadget'" \
+        in replay.stderr
+    assert re.search(r'published 3 messages on 1 topics in [0-9.]+ s \(1 pass\); skipped 1 '
+                     r'topics: /gadget', replay.stdout), replay.stdout
+    only_odd = subprocess.run(
+        [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress', '--topics',
+         '/gadget'], env=_env(69), capture_output=True, text=True, timeout=60)
+    assert only_odd.returncode == 1
+    assert 'no topic of' in only_odd.stderr and 'acme_msgs/msg/Gadget' in only_odd.stderr
+
+
+def test_replay_of_garbage_after_the_magic_names_the_damage_and_its_offset(tmp_path):
+    bag = tmp_path / 'garbage.mcap'
+    bag.write_bytes(b'\x89MCAP0\r\n' + bytes([0x42]) + bytes(range(256)))
+    replay = subprocess.run(
+        [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress'],
+        env=_env(69), capture_output=True, text=True, timeout=60)
+    assert replay.returncode == 1
+    assert re.search(r'garbage\.mcap: invalid record opcode 0x42 .* at byte offset 8',
+                     replay.stderr), replay.stderr

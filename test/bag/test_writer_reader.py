@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import yaml
 from mcap.reader import make_reader
@@ -12,8 +14,8 @@ from orstereo_ros.bag.cdr import serialize
 from orstereo_ros.bag.metadata import BagMetadata
 from orstereo_ros.bag.msgdefs import full_definition_text
 from orstereo_ros.bag.qos import SENSOR_DATA, parse_profiles
-from orstereo_ros.bag.reader import BagReader
-from orstereo_ros.bag.writer import BagWriter
+from orstereo_ros.bag.reader import BagReader, read_custom_data
+from orstereo_ros.bag.writer import BagWriter, is_temporary
 from orstereo_ros.errors import BagError
 
 
@@ -164,6 +166,38 @@ def test_writer_closes_a_valid_bag_when_the_block_raises(tmp_path, stereo_messag
     assert summary.statistics.message_count == 4
     with BagReader(out) as reader:
         assert len(list(reader.messages())) == 4
+
+
+@pytest.mark.parametrize('name', ['flight', 'flight.mcap'])
+def test_writer_writes_under_a_temporary_name_and_renames_when_finished(tmp_path,
+                                                                       stereo_messages, name):
+    out = tmp_path / name
+    with BagWriter(out, custom_data={'orstereo_ros.output': 'test'}) as writer:
+        for topic, msg in stereo_messages:
+            writer.write(topic, msg)
+        assert not out.exists()
+        (temporary,) = tmp_path.iterdir()
+        assert is_temporary(temporary) and temporary == writer.temporary_path
+        assert temporary.name.startswith(f'{name}.incomplete-{os.getpid()}-')
+        writer.custom_data['orstereo_ros.status'] = 'complete'
+    assert list(tmp_path.iterdir()) == [out]
+    assert read_custom_data(out) == {'orstereo_ros.output': 'test',
+                                     'orstereo_ros.status': 'complete'}
+    with BagReader(out) as reader:
+        assert reader.message_count == 18
+
+
+def test_writer_refuses_to_rename_onto_a_path_that_appeared_meanwhile(tmp_path,
+                                                                      stereo_messages):
+    out = tmp_path / 'late.mcap'
+    writer = BagWriter(out)
+    writer.write(*stereo_messages[0])
+    out.write_bytes(b'someone else')
+    with pytest.raises(BagError, match=r'cannot write bag .*late.mcap: .*late.mcap appeared '
+                                       r'while the bag was written.*the unfinished output was '
+                                       r'removed'):
+        writer.close()
+    assert list(tmp_path.iterdir()) == [out] and out.read_bytes() == b'someone else'
 
 
 def test_writer_rejects_a_type_change_on_a_registered_topic(tmp_path, stereo_messages):
