@@ -34,12 +34,15 @@ class NodeStats:
 
     Counters: images_received, infos_received, processed (sets published), bad_input (sets
     dropped, total), engine_failures, oom_retries, camera_info_missing (sets published without
-    calibration), no_subscriber (sets skipped: nothing listened any more). Per-reason counts
-    in `bad_input_reasons` and `engine_failure_reasons`.
+    calibration), no_subscriber (sets skipped: nothing listened any more), float_rescaled
+    (float pairs outside [0, 1] scaled into it), abandoned_at_shutdown (a set in flight not
+    published because a fast shutdown went on without it). Per-reason counts in
+    `bad_input_reasons` and `engine_failure_reasons`.
     """
 
     COUNTERS = ('images_received', 'infos_received', 'processed', 'bad_input',
-                'engine_failures', 'oom_retries', 'camera_info_missing', 'no_subscriber')
+                'engine_failures', 'oom_retries', 'camera_info_missing', 'no_subscriber',
+                'float_rescaled', 'abandoned_at_shutdown')
 
     def __init__(self) -> None:
         self._lock = threading.Lock()

@@ -17,8 +17,8 @@ from std_msgs.msg import Header
 
 from orstereo_ros.errors import InputError
 
-__all__ = ['ENCODINGS', 'image_to_numpy', 'image_to_rgb', 'make_header', 'numpy_to_image',
-           'to_time']
+__all__ = ['ENCODINGS', 'STEREO_DTYPES', 'image_to_numpy', 'image_to_rgb', 'make_header',
+           'numpy_to_image', 'scale_float_pair', 'to_time']
 
 
 class Encoding(NamedTuple):
@@ -52,6 +52,10 @@ _BAYER_TO_RGB = {
 for _pattern in _BAYER_TO_RGB:
     ENCODINGS[f'bayer_{_pattern}8'] = _enc(np.uint8, 1)
     ENCODINGS[f'bayer_{_pattern}16'] = _enc(np.uint16, 1)
+# Sample types a stereo pair may have (what the engines read as intensities): 16SC1 decodes,
+# but a signed image is a disparity or depth map, not a camera image.
+STEREO_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32),
+                 np.dtype(np.float64))
 
 
 def _layout(encoding: str) -> Encoding:
@@ -121,9 +125,19 @@ def image_to_numpy(msg: Any, *, debayer: bool = True) -> np.ndarray:
 
 def image_to_rgb(msg: Any) -> np.ndarray:
     """Decode an Image for the stereo engine: (H, W, 3) RGB for colour and bayer encodings
-    (alpha dropped), (H, W) for mono / 16-bit / float single-channel encodings."""
-    arr = image_to_numpy(msg)
+    (alpha dropped), (H, W) for mono / 16-bit / float single-channel encodings.
+
+    Raises:
+        InputError: as image_to_numpy, and for an encoding whose samples are not intensities
+            the engine reads (16SC1); the message starts with 'encoding:'.
+    """
     encoding = str(msg.encoding)
+    layout = _layout(encoding)
+    if layout.dtype not in STEREO_DTYPES:
+        msg_ = (f'encoding: {encoding!r} ({layout.dtype}) is not a stereo input encoding; '
+                f'expected 8- or 16-bit unsigned or float images')
+        raise InputError(msg_)
+    arr = image_to_numpy(msg)
     if arr.ndim == 2:
         return arr
     if encoding.startswith('bgra'):
@@ -133,6 +147,33 @@ def image_to_rgb(msg: Any) -> np.ndarray:
     if arr.shape[2] == 4:
         return cv2.cvtColor(np.ascontiguousarray(arr), cv2.COLOR_RGBA2RGB)
     return arr
+
+
+def scale_float_pair(left: np.ndarray, right: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, tuple[float, float] | None]:
+    """Bring a float pair into [0, 1], the range the engines read float intensities in.
+
+    A pair already in [0, 1] (or not float) is returned as it is. Otherwise both images are
+    mapped with one offset and one gain, from [min(0, lo), hi] to [0, 1] (lo, hi: the pair's
+    smallest and largest values), so that left and right stay photometrically consistent.
+
+    Args:
+        left, right: finite images of one dtype, e.g. (H, W) float32.
+    Returns:
+        (left, right, (lo, hi)) when the pair was scaled (float32; lo, hi as observed), else
+        (left, right, None).
+    """
+    if left.dtype.kind != 'f' or right.dtype.kind != 'f':
+        return left, right, None
+    lo = float(min(left.min(initial=np.inf), right.min(initial=np.inf)))
+    hi = float(max(left.max(initial=-np.inf), right.max(initial=-np.inf)))
+    if lo >= 0.0 and hi <= 1.0 or lo > hi:  # in range, or empty
+        return left, right, None
+    offset = min(lo, 0.0)
+    gain = np.float32(1.0 / (hi - offset)) if hi > offset else np.float32(0.0)
+    scaled = [((img.astype(np.float32) - np.float32(offset)) * gain).clip(0.0, 1.0)
+              for img in (left, right)]
+    return scaled[0], scaled[1], (lo, hi)
 
 
 def to_time(stamp: Any) -> Time:

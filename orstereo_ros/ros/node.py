@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -41,9 +42,14 @@ from orstereo_ros.errors import InputError, OrstereoError
 from orstereo_ros.geometry import StereoGeometry
 from orstereo_ros.ros import params as P
 from orstereo_ros.ros.diagnostics import NodeStats, make_status
-from orstereo_ros.ros.image_codec import image_to_rgb, make_header, numpy_to_image
+from orstereo_ros.ros.image_codec import (
+    image_to_rgb,
+    make_header,
+    numpy_to_image,
+    scale_float_pair,
+)
 from orstereo_ros.ros.messages import make_depth_image, make_disparity_image, make_point_cloud
-from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer, stamp_ns
+from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer, TimeJump, stamp_ns
 from orstereo_ros.ros.worker import InferenceWorker, infer_with_oom_retry, oom_error_types
 
 __all__ = ['OUTPUTS', 'BadInput', 'StereoNode']
@@ -63,6 +69,10 @@ INPUTS = (('left_image', 'left/image_rect', Image), ('right_image', 'right/image
 WARN_PERIOD_S = 5.0  # throttle: one warning per reason per period (with the count since)
 DIAGNOSTICS_PERIOD_S = 1.0
 CAMERA_INFO_WAIT_S = 0.2  # cache_camera_info: longest wait for a camera_info still in flight
+TIME_JUMP_WARN_PERIOD_S = 1.0  # time jumps: one warning per jump, at most one per second
+TIME_JUMP_DIAGNOSTICS_S = 10.0  # /diagnostics is WARN for this long after a time jump
+FINISH_TIMEOUT_S = 30.0  # shutdown: longest wait for the set in flight
+ACK_TIMEOUT_S = 5.0  # shutdown: longest wait for reliable subscribers to acknowledge it
 
 
 def subscription_qos() -> QoSProfile:
@@ -113,7 +123,13 @@ class StereoNode(Node):
         self.sync = StereoSynchronizer(
             queue_size=self._values['queue_size'],
             approximate=self._values['approximate_sync'],
-            slop=self._values['approximate_sync_tolerance_seconds'])
+            slop=self._values['approximate_sync_tolerance_seconds'],
+            on_time_jump=self._on_time_jump)
+        self.last_time_jump: tuple[TimeJump, float] | None = None  # (jump, monotonic s)
+        # The worker holds _ros_lock around its rclpy calls; close() takes it to set _closed,
+        # after which the worker makes none (the context may be gone).
+        self._ros_lock = threading.RLock()
+        self._closed = False
         self._cache_info = bool(self._values['cache_camera_info'])
         # cache_camera_info: recent infos per side by stamp (the newest last)
         self._infos: dict[str, collections.OrderedDict[int, CameraInfo]] = {
@@ -341,7 +357,11 @@ class StereoNode(Node):
     # -- processing (worker thread) ---------------------------------------------------------
 
     def _process(self, found: StereoSet) -> None:
-        wanted = self.wanted_outputs()
+        with self._ros_lock:
+            if self._closed:
+                self.stats.inc('abandoned_at_shutdown')
+                return
+            wanted = self.wanted_outputs()
         if not wanted:
             self.stats.inc('no_subscriber')
             return
@@ -368,14 +388,20 @@ class StereoNode(Node):
             return
         header = make_header(found.left_image.header, frame_id=self._frame_id(found))
         occluded = occlusion > v['occlusion_threshold']
-        self._publish(wanted, v, found, left, geometry, header, disparity, occlusion, occluded)
+        with self._ros_lock:
+            if self._closed:  # a fast shutdown went on without this set
+                self.stats.inc('abandoned_at_shutdown')
+                return
+            self._publish(wanted, v, found, left, geometry, header, disparity, occlusion,
+                          occluded)
+            now_ns = self.get_clock().now().nanoseconds
         with self._lock:
             arrivals = [self._arrivals.pop((side, found.stamp_ns if side == 'left' else
                                             stamp_ns(found.right_image)), None)
                         for side in ('left', 'right')]
         arrived = max((a for a in arrivals if a is not None), default=None)
         latency = 0.0 if arrived is None else time.monotonic() - arrived
-        age = (self.get_clock().now().nanoseconds - found.stamp_ns) * 1e-9
+        age = (now_ns - found.stamp_ns) * 1e-9
         self.stats.frame_done(result.timings, latency, age)
 
     def _decode(self, found: StereoSet) -> tuple[np.ndarray, np.ndarray]:
@@ -400,7 +426,14 @@ class StereoNode(Node):
                 raise BadInput('non_finite', f'{side} image ({msg.encoding}): {bad} NaN/inf '
                                f'pixels')
             images.append(img)
-        return images[0], images[1]
+        left, right, observed = scale_float_pair(images[0], images[1])
+        if observed is not None:
+            self.stats.inc('float_rescaled')
+            lo, hi = observed
+            self._warn('float_range', f'{li.encoding} images hold values in [{lo:.6g}, '
+                       f'{hi:.6g}], outside [0, 1]: both scaled to [0, 1] with one gain '
+                       f'(publish float images in [0, 1], or mono8 / mono16, to avoid this)')
+        return left, right
 
     def _geometry(self, found: StereoSet, shape: tuple[int, int]) -> StereoGeometry | None:
         """The pair's geometry; None (counted, warned) when a camera_info is missing."""
@@ -495,19 +528,29 @@ class StereoNode(Node):
 
     # -- faults -----------------------------------------------------------------------------
 
-    def _warn(self, reason: str, message: str) -> None:
-        """Log at most one warning per reason per WARN_PERIOD_S (with the count since)."""
+    def _warn(self, reason: str, message: str, period: float = WARN_PERIOD_S) -> None:
+        """Log at most one warning per reason per `period` s (with the count since)."""
         now = time.monotonic()
         with self._lock:
             self.warnings.append((reason, message))
             last, suppressed = self._warned.get(reason, (-math.inf, 0))
-            if now - last < WARN_PERIOD_S:
+            if now - last < period:
                 self._warned[reason] = (last, suppressed + 1)
                 return
             self._warned[reason] = (now, 0)
             self.warnings_logged[reason] += 1
         extra = f' ({suppressed} more since the last warning)' if suppressed else ''
-        self.get_logger().warning(f'{message}{extra}')
+        with self._ros_lock:
+            if not self._closed:
+                self.get_logger().warning(f'{message}{extra}')
+
+    def _on_time_jump(self, jump: TimeJump) -> None:
+        """The synchronizer started over after the stamps jumped back (executor thread)."""
+        self.last_time_jump = (jump, time.monotonic())
+        self._warn('time_jump', f'stamps jumped back {jump.seconds:.3f} s on {jump.stream} '
+                   f'({jump.from_ns} -> {jump.to_ns} ns; a looped bag, a restarted player or '
+                   f'a clock reset): synchronizer reset, going on with the new stamps',
+                   period=TIME_JUMP_WARN_PERIOD_S)
 
     def _count_bad(self, reason: str, message: str) -> None:
         self.stats.bad_input(reason)
@@ -562,10 +605,12 @@ class StereoNode(Node):
             'sets processed': snap['processed'],
             'dropped sets': sync['replaced'],
             'sync failures': self.sync_failures,
+            'time jumps back': sync['time_jumps'],
             'bad input': snap['bad_input'],
             'engine failures': snap['engine_failures'],
             'oom retries': snap['oom_retries'],
             'camera_info missing': snap['camera_info_missing'],
+            'float images rescaled': snap['float_rescaled'],
             'subscribed': self.subscribed,
         })
         for reason, count in sorted(snap['bad_input_reasons'].items()):
@@ -574,13 +619,24 @@ class StereoNode(Node):
             values[f'engine failure: {reason}'] = count
         if config is not None and hasattr(config, 'patch_batch'):
             values['patch_batch (effective)'] = config.patch_batch
-        level, message = DiagnosticStatus.OK, 'ok'
+        jump_age = None
+        if self.last_time_jump is not None:
+            jump, at = self.last_time_jump
+            jump_age = time.monotonic() - at
+            values['last time jump back (s)'] = jump.seconds
+        problems = []
         if self.fallback_reason:
-            level, message = DiagnosticStatus.WARN, f'fallback: {self.fallback_reason}'
-        elif snap['engine_failures'] or snap['bad_input']:
-            level = DiagnosticStatus.WARN
-            message = (f'{snap["bad_input"]} bad input set(s), {snap["engine_failures"]} '
-                       f'engine failure(s)')
+            problems.append(f'fallback: {self.fallback_reason}')
+        if snap['engine_failures'] or snap['bad_input']:
+            problems.append(f'{snap["bad_input"]} bad input set(s), '
+                            f'{snap["engine_failures"]} engine failure(s)')
+        if snap['float_rescaled']:
+            problems.append(f'{snap["float_rescaled"]} float pair(s) outside [0, 1] rescaled')
+        if jump_age is not None and jump_age < TIME_JUMP_DIAGNOSTICS_S:
+            problems.append(f'stamps jumped back {jump.seconds:.3f} s on {jump.stream} '
+                            f'{jump_age:.1f} s ago: synchronizer reset')
+        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        message = '; '.join(problems) or 'ok'
         if not self.worker.alive:
             level, message = DiagnosticStatus.ERROR, 'inference worker stopped'
         return make_status(f'{self.get_fully_qualified_name()}: stereo', self.device, level,
@@ -605,10 +661,50 @@ class StereoNode(Node):
 
     # -- shutdown ---------------------------------------------------------------------------
 
+    def finish(self, timeout: float = FINISH_TIMEOUT_S,
+               hasten: threading.Event | None = None) -> bool:
+        """Stop taking sets, let the worker finish and publish the set in flight, and wait
+        until reliable subscribers acknowledge the outputs; then close the node to the worker.
+
+        Call it while the context is still valid (before rclpy.shutdown). It gives up when
+        `hasten` is set or after `timeout` s: the set in flight is then abandoned (not
+        published, counted as `abandoned_at_shutdown`). Returns True if nothing was
+        abandoned.
+        """
+        if self._closed:
+            return not self.worker.alive
+        self.worker.request_stop()
+        deadline = time.monotonic() + timeout
+        while not self.worker.join(0.05):
+            if (hasten is not None and hasten.is_set()) or time.monotonic() > deadline:
+                busy = self.worker.busy
+                self._close()
+                if busy:
+                    why = 'second signal' if hasten is not None and hasten.is_set() \
+                        else f'still running after {timeout:g} s'
+                    self.get_logger().warning(
+                        f'shutdown ({why}): not waiting for the stereo set in flight; it is '
+                        f'not published')
+                return not busy
+        self._wait_for_acks(min(deadline, time.monotonic() + ACK_TIMEOUT_S), hasten)
+        self._close()
+        return True
+
+    def _wait_for_acks(self, deadline: float, hasten: threading.Event | None) -> None:
+        """Wait until every reliable subscriber has acknowledged what was published."""
+        pending = [pub for pub in self.pubs.values() if pub.get_subscription_count()]
+        while pending and time.monotonic() < deadline and not (hasten and hasten.is_set()):
+            pending = [pub for pub in pending
+                       if not pub.wait_for_all_acked(Duration(nanoseconds=50_000_000))]
+
+    def _close(self) -> None:
+        with self._ros_lock:
+            self._closed = True
+
     def destroy_node(self) -> None:
-        """Stop and join the worker, then destroy the node."""
-        if not self.worker.stop(timeout=30.0):
-            self.get_logger().error('inference worker did not stop within 30 s')
+        """Finish the set in flight (see finish), then destroy the node."""
+        if not self._closed:
+            self.finish()
         super().destroy_node()
 
 

@@ -91,13 +91,21 @@ class InferenceWorker:
         """True while a set is being processed."""
         return self._busy.is_set()
 
-    def stop(self, timeout: float = 10.0) -> bool:
-        """Ask the thread to stop after the current set and join it; True if it ended."""
+    def request_stop(self) -> None:
+        """Take no further set; the set in flight (if any) is finished."""
         self._stop.set()
         self._sync.close()
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait up to `timeout` s for the thread to end; True if it has."""
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout)
         return not self._thread.is_alive()
+
+    def stop(self, timeout: float = 10.0) -> bool:
+        """Ask the thread to stop after the current set and join it; True if it ended."""
+        self.request_stop()
+        return self.join(timeout)
 
     def _run(self) -> None:
         while not self._stop.is_set():

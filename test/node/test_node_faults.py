@@ -233,3 +233,56 @@ def test_non_finite_engine_output_is_published_as_invalid_and_counted(ros, pair)
     assert (values[:, : W // 2] == 0.0).all() and (values[:, W // 2:] > 0).any()
     assert node.stats.snapshot()['engine_failure_reasons'] == {'non_finite_output': 1}
     ros.stop(node, peer)
+
+
+def test_16sc1_input_is_a_bad_input_encoding_drop_not_an_engine_failure(ros, pair):
+    signed = (pair.left.mean(axis=2) * 100).astype(np.int16)
+    li, ri = camera_infos(H, W)
+    msgs = StereoMessages(numpy_to_image(signed, '16SC1'), numpy_to_image(signed, '16SC1'),
+                          li, ri)
+    node, peer = ros.start(backend='sgbm', max_disparity=32)
+    peer.listen('disparity')
+    peer.wait_matched(node)
+    peer.send(msgs)
+    wait_until(lambda: node.stats.snapshot()['bad_input'] == 1, what='bad set counted')
+    snap = node.stats.snapshot()
+    assert snap['bad_input_reasons'] == {'encoding': 1} and snap['engine_failures'] == 0
+    assert node.warnings[-1][0] == 'encoding'
+    assert "left image: encoding: '16SC1' (int16) is not a stereo input encoding" in \
+        node.warnings[-1][1]
+    stamp = peer.send(pair_messages(pair))
+    assert output_for(peer, 'disparity', stamp).image.width == W
+    ros.stop(node, peer)
+
+
+def _valid_fraction(msg) -> float:
+    values = np.frombuffer(msg.image.data, dtype='<f4')
+    return float(np.count_nonzero(values > 0)) / values.size
+
+
+def test_float_images_outside_0_1_are_scaled_with_a_warning_not_clipped(ros):
+    """32FC1 holding 0..255 (an OpenCV convertTo without a scale): the node scales the pair
+    by its observed range, warns and counts; the output matches the [0, 1] pair's."""
+    pair = rendered(6, H, W, max_disparity=24.0)
+    li, ri = camera_infos(H, W)
+    grey = [img.mean(axis=2).astype(np.float32) for img in (pair.left, pair.right)]
+    node, peer = ros.start(backend='sgbm', max_disparity=32)
+    peer.listen('disparity')
+    peer.wait_matched(node)
+    unit = StereoMessages(*(numpy_to_image(g / 255.0, '32FC1') for g in grey), li, ri)
+    reference = output_for(peer, 'disparity', peer.send(unit))
+    assert node.stats.snapshot().get('float_rescaled', 0) == 0
+    wide = StereoMessages(*(numpy_to_image(g, '32FC1') for g in grey), *camera_infos(H, W))
+    out = output_for(peer, 'disparity', peer.send(wide))
+    valid, expected = _valid_fraction(out), _valid_fraction(reference)
+    assert valid > 0.9 and abs(valid - expected) < 0.02, (valid, expected)
+    snap = node.stats.snapshot()
+    assert (snap['float_rescaled'], snap['bad_input'], snap['engine_failures']) == (1, 0, 0)
+    assert node.warnings[-1][0] == 'float_range'
+    assert re.match(r'32FC1 images hold values in \[\d+(\.\d+)?, \d+(\.\d+)?\], outside '
+                    r'\[0, 1\]: both scaled to \[0, 1\] with one gain', node.warnings[-1][1])
+    status = node.diagnostic_status()
+    values = {kv.key: kv.value for kv in status.values}
+    assert values['float images rescaled'] == '1'
+    assert status.level == DiagnosticStatus.WARN and 'rescaled' in status.message
+    ros.stop(node, peer)

@@ -21,8 +21,8 @@ REPO = Path(__file__).resolve().parents[2]
 class NodeProcess:
     """The node in a subprocess, its stderr (rclpy's log) collected line by line."""
 
-    def __init__(self, ns: str, *ros_args: str) -> None:
-        env = dict(os.environ, ROS_DOMAIN_ID=str(ROS_DOMAIN_ID),
+    def __init__(self, ns: str, *ros_args: str, domain: int = ROS_DOMAIN_ID) -> None:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
                    RCUTILS_LOGGING_BUFFERED_STREAM='0')
         env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))

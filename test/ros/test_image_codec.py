@@ -15,6 +15,7 @@ from orstereo_ros.ros.image_codec import (
     image_to_numpy,
     image_to_rgb,
     numpy_to_image,
+    scale_float_pair,
 )
 
 H, W = 5, 7
@@ -166,3 +167,40 @@ def test_array_that_does_not_fit_the_encoding_is_named():
         numpy_to_image(np.zeros((2, 2, 3), np.float32), 'rgb8')
     with pytest.raises(InputError, match=r"shape \(2, 2\) does not fit encoding 'rgb8'"):
         numpy_to_image(np.zeros((2, 2), np.uint8), 'rgb8')
+
+
+def test_16sc1_decodes_but_is_refused_as_a_stereo_input_with_an_encoding_error():
+    arr = sample('16SC1')
+    msg = numpy_to_image(arr, '16SC1')
+    np.testing.assert_array_equal(image_to_numpy(msg), arr)
+    with pytest.raises(InputError, match=r"^encoding: '16SC1' \(int16\) is not a stereo input "
+                       r"encoding; expected 8- or 16-bit unsigned or float images"):
+        image_to_rgb(msg)
+
+
+def test_a_float_pair_in_0_1_is_left_as_it_is():
+    left = np.linspace(0, 1, 12, dtype=np.float32).reshape(3, 4)
+    right = left[::-1].copy()
+    out_l, out_r, observed = scale_float_pair(left, right)
+    assert observed is None and out_l is left and out_r is right
+    u8 = np.full((3, 4), 200, np.uint8)
+    assert scale_float_pair(u8, u8)[2] is None
+
+
+def test_a_float_pair_outside_0_1_is_scaled_with_one_gain_for_both():
+    rng = np.random.default_rng(0)
+    grey = rng.integers(0, 256, (2, 6, 8)).astype(np.float32)
+    grey[0, 0, 0], grey[1, 0, 0] = 0.0, 255.0  # the pair spans 0..255, each image less
+    out_l, out_r, observed = scale_float_pair(grey[0], grey[1])
+    assert observed == (0.0, 255.0)
+    np.testing.assert_allclose(out_l, grey[0] / 255.0, rtol=1e-6)
+    np.testing.assert_allclose(out_r, grey[1] / 255.0, rtol=1e-6)
+    assert out_l.dtype == out_r.dtype == np.float32
+
+
+def test_negative_floats_are_offset_into_0_1():
+    left = np.array([[-2.0, 0.0], [1.0, 2.0]], np.float64)
+    out_l, out_r, observed = scale_float_pair(left, left * 0.5)
+    assert observed == (-2.0, 2.0)
+    np.testing.assert_allclose(out_l, [[0.0, 0.5], [0.75, 1.0]])
+    np.testing.assert_allclose(out_r, [[0.25, 0.5], [0.625, 0.75]])

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import pytest
 
 from orstereo_ros.errors import ConfigError, InputError
-from orstereo_ros.ros.sync import STREAMS, StereoSet, StereoSynchronizer, stamp_ns
+from orstereo_ros.ros.sync import STREAMS, StereoSet, StereoSynchronizer, TimeJump, stamp_ns
 
 MS = 1_000_000
 
@@ -89,7 +89,10 @@ def test_sets_never_go_back_in_time():
     stamps = [s.stamp_ns for s in sets]
     assert stamps == sorted(stamps) and len(stamps) == len(set(stamps)) == 5
     late = sync.add('left_image', 'late', 15 * MS)
-    assert late is None and sync.stats['unmatched'] == 1
+    assert late is None and sync.stats['unmatched'] == 0  # held: a late message or a jump?
+    sync.add('left_image', 'next', 50 * MS)  # the stream goes on forward: it was late
+    stats = sync.stats
+    assert (stats['unmatched'], stats['time_jumps'], stats['matched']) == (1, 0, 5)
 
 
 def test_queue_overflow_drops_the_oldest_and_counts_it():
@@ -176,3 +179,99 @@ def test_approximate_with_zero_slop_is_unbounded_like_approximate_time():
     streams = {'left_image': [0], 'left_info': [0], 'right_image': [500], 'right_info': [900]}
     sets = feed(sync, streams)
     assert [(s.left_image, s.right_info) for s in sets] == [('left_image@0', 'right_info@900')]
+
+
+def test_a_looped_bag_starts_a_new_timeline_and_every_set_of_each_pass_comes_out():
+    jumps = []
+    sync = StereoSynchronizer(on_time_jump=jumps.append)
+    stamps = [1000, 1250, 1500, 1750, 2000]  # ms; each pass replays the same stamps
+    sets = []
+    for _ in range(3):
+        sets += feed(sync, all_streams(stamps))
+    assert [s.stamp_ns // MS for s in sets] == stamps * 3
+    assert sets[5] == StereoSet('left_image@1000', 'left_info@1000', 'right_image@1000',
+                                'right_info@1000', 1000 * MS)
+    assert jumps == [TimeJump('left_image', 2000 * MS, 1000 * MS)] * 2
+    assert jumps[0].seconds == 1.0
+    stats = sync.stats
+    assert (stats['time_jumps'], stats['unmatched'], stats['queued']) == (2, 0, 0)
+
+
+def test_a_jump_back_of_sixty_seconds_resets_and_goes_on():
+    sync = StereoSynchronizer(approximate=True, slop=0.005)
+    t0 = 60_000
+    first = feed(sync, {'left_image': [t0, t0 + 50], 'left_info': [t0, t0 + 50],
+                        'right_image': [t0 + 2, t0 + 52], 'right_info': [t0 + 2, t0 + 52]})
+    after = feed(sync, {'left_image': [0, 50, 100], 'left_info': [0, 50, 100],
+                        'right_image': [2, 52, 102], 'right_info': [2, 52, 102]})
+    assert [s.stamp_ns // MS for s in first] == [t0, t0 + 50]
+    assert [s.stamp_ns // MS for s in after] == [0, 50, 100]
+    assert sync.stats['time_jumps'] == 1
+
+
+def test_one_stream_jumps_alone_then_the_others_follow_and_their_stragglers_are_dropped():
+    jumps = []
+    sync = StereoSynchronizer(on_time_jump=jumps.append)
+    feed(sync, all_streams([500, 600]))
+    # The left streams jump back first and go on (two messages each: confirmed)...
+    for stream in ('left_image', 'left_info'):
+        sync.add(stream, f'{stream}@0', 0)
+    for stream in ('left_image', 'left_info'):
+        sync.add(stream, f'{stream}@100', 100 * MS)
+    assert jumps == [TimeJump('left_image', 600 * MS, 0)]
+    # ... while the right streams still deliver one message of the old timeline.
+    for stream in ('right_image', 'right_info'):
+        assert sync.add(stream, 'straggler', 700 * MS) is None
+    found = [sync.add(stream, f'{stream}@0', 0) for stream in ('right_image', 'right_info')]
+    assert found[-1] == StereoSet('left_image@0', 'left_info@0', 'right_image@0',
+                                  'right_info@0', 0)
+    found = [sync.add(stream, f'{stream}@100', 100 * MS)
+             for stream in ('right_image', 'right_info')]
+    assert found[-1].stamp_ns == 100 * MS
+    stats = sync.stats
+    assert (stats['time_jumps'], stats['unmatched'], stats['queued']) == (1, 2, 0)
+
+
+def test_a_jump_is_also_confirmed_by_a_whole_set_from_the_new_timeline():
+    sync = StereoSynchronizer()
+    feed(sync, all_streams([500, 600]))
+    found = feed(sync, all_streams([0]))  # one set only: each stream went back once
+    assert [s.stamp_ns for s in found] == [0]
+    assert sync.stats['time_jumps'] == 1
+
+
+def test_reset_forgets_the_timeline():
+    sync = StereoSynchronizer()
+    feed(sync, all_streams([500]))
+    sync.reset()
+    assert [s.stamp_ns for s in feed(sync, all_streams([0]))] == [0]
+    assert sync.stats['time_jumps'] == 0
+
+
+def test_one_stamp_far_in_the_future_costs_a_few_sets_not_the_stream():
+    sync = StereoSynchronizer()
+    feed(sync, all_streams([0, 50]))
+    sync.add('left_image', 'garbage', 10**6 * MS)
+    later = feed(sync, all_streams([100, 150, 200, 250, 300]))
+    assert [s.stamp_ns // MS for s in later] == [150, 200, 250, 300]  # 100 is lost
+    assert sync.stats['time_jumps'] == 1
+
+
+def test_approximate_matching_terminates_when_the_closest_picks_straddle_the_pivot():
+    """Four independent streams (strict camera_info mode): the closest message to the pivot
+    can lie on either side of it, which used to loop forever (no set, no discard)."""
+    sync = StereoSynchronizer(approximate=True, slop=0.003)
+    found = []
+
+    def run() -> None:
+        feed_order = [('left_image', 2.0), ('left_image', 7.5), ('left_info', 2.5),
+                      ('right_info', 2.5), ('right_image', 5.0)]
+        for stream, t in feed_order:
+            found.append(sync.add(stream, f'{stream}@{t:g}', int(t * MS)))
+
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+    worker.join(timeout=5.0)
+    assert not worker.is_alive(), 'the synchronizer loops forever'
+    assert found[-1] == StereoSet('left_image@2', 'left_info@2.5', 'right_image@5',
+                                  'right_info@2.5', 2 * MS)

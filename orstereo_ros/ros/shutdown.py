@@ -1,0 +1,46 @@
+"""SIGINT / SIGTERM for the node process: the first signal asks for a graceful stop (the set in
+flight is finished and published), a second one for a fast stop (it is abandoned). Neither
+raises into the code that is running, so a signal never interrupts a join or a publish."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from types import FrameType
+
+__all__ = ['ShutdownSignals']
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class ShutdownSignals:
+    """Install SIGINT and SIGTERM handlers (main thread) that count the signals.
+
+    Attributes:
+        stop: set by the first signal.
+        hasten: set by the second and later ones.
+        received: names of the signals received, in order.
+        interruptible: while True (start-up, before anything must be finished), a second
+            signal raises KeyboardInterrupt instead, so a hanging start-up can be left.
+    """
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self.hasten = threading.Event()
+        self.received: list[str] = []
+        self.interruptible = False
+        self._previous = {sig: signal.signal(sig, self._on_signal) for sig in _SIGNALS}
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.received.append(signal.Signals(signum).name)
+        if not self.stop.is_set():
+            self.stop.set()
+            return
+        self.hasten.set()
+        if self.interruptible:
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        """Put the previous handlers back."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
