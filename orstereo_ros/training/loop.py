@@ -6,7 +6,7 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,12 +33,13 @@ except ImportError:  # a bare GPU image may lack tqdm: train without a progress 
         def write(text: str) -> None:
             print(text, flush=True)
 
-from orstereo_ros.errors import CheckpointError
+from orstereo_ros.errors import CheckpointError, ConfigError
 from orstereo_ros.model.checkpoint import (
     load_checkpoint,
     load_matching_weights,
     save_checkpoint,
 )
+from orstereo_ros.model.config import get_profile
 from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
 from orstereo_ros.training.cache import CachedStream
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
@@ -68,8 +69,10 @@ class TrainConfig:
     keep_weight: float = 1.0  # weight of pixels the initial estimate has right, final D term
     keep_threshold: float = 1.0  # px: the initial estimate within this of GT is right
     train_only: tuple[str, ...] = ()  # top-level modules to train (empty: all); rest frozen
+    model_overrides: dict[str, Any] = field(default_factory=dict)  # ModelConfig fields
     init_from: str = ''  # a new run starts from this checkpoint's matching weights
     minutes: float = 60.0  # wall-time budget of this invocation
+    cpu_minutes: float = 0.0  # CPU-time budget of this process (0: none); fair on a busy box
     checkpoint_minutes: float = 5.0
     validate_every: int = 500
     threads: int = 2
@@ -159,7 +162,13 @@ class Trainer:
             self.seconds = float(info.get('train_seconds', 0.0))
         else:
             torch.manual_seed(cfg.seed)
-            self.model = build_model(cfg.profile)
+            overrides = {k: tuple(v) if isinstance(v, list) else v
+                         for k, v in cfg.model_overrides.items()}
+            try:
+                model_cfg = replace(get_profile(cfg.profile), **overrides)
+            except TypeError as err:  # a name that is not a ModelConfig field
+                raise ConfigError(f'model_overrides {sorted(overrides)}: {err}') from err
+            self.model = build_model(model_cfg)
             if cfg.init_from:
                 fresh = load_matching_weights(self.model, cfg.init_from)
                 print(f'initialised from {cfg.init_from}; fresh: {fresh or "none"}', flush=True)
@@ -230,7 +239,7 @@ class Trainer:
             writer.writeheader()
         print(f'model {cfg.profile}: {count_parameters(self.model)} parameters, device '
               f'{self.device}, starting at step {self.step}', flush=True)
-        t_start = time.time()
+        t_start, cpu_start = time.time(), time.process_time()
         last_ckpt = t_start
         self.model.train()
         bar = tqdm(total=int(cfg.minutes * 60), unit='s', desc='train', mininterval=10)
@@ -238,7 +247,8 @@ class Trainer:
         try:
             for batch in loader:
                 t0 = time.time()
-                if t0 - t_start > cfg.minutes * 60 or self.step >= cfg.max_steps:
+                cpu_out = 0 < cfg.cpu_minutes * 60 < time.process_time() - cpu_start
+                if t0 - t_start > cfg.minutes * 60 or self.step >= cfg.max_steps or cpu_out:
                     break
                 batch = batch_to(batch, self.device, cfg.channels_last)
                 mode = 'refine' if self.rng.random() < cfg.refine_fraction else 'full'

@@ -1,0 +1,151 @@
+"""A compute-fixed ablation: `python -m orstereo_ros.training.ablation --minutes 30`.
+
+Every arm trains a fresh network from the same seed on the same stream of rendered samples
+(the same seeds; an arm that changes the sample recipe changes what is drawn from them) for
+the same budget, one arm after the other, each in its own run folder under --out.
+The arms keep the paper's structure (FE, BDE, BME, RRU with eq. (1)/(2), NLR): they change
+one setting of the model or of the sample recipe against `baseline`, the main run's recipe.
+
+Each arm is then scored on one fixed rendered validation set, the same for every arm (seeds
+from training.data.VALIDATION_SEED, never trained on): EPE and bad-2 on non-occluded pixels
+with GT for the network alone (phase 1, 'full' mode) and for the refinement of SGBM's
+estimate ('refine' mode, SGBM initial estimate). Checkpoints and arms are chosen on this
+table only; real scenes are not touched. Prints a Markdown table and writes results.json.
+Re-running resumes unfinished arms (a finished arm is only scored again).
+
+The budget is CPU time of the training process (`--budget cpu`, the default: fair when the
+machine is shared, as it is here) or wall time (`--budget wall`, for a dedicated GPU). With a
+CPU budget, keep `--workers 0`: samples are then rendered inside the budget too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from orstereo_ros.metrics import bad_n, epe
+from orstereo_ros.model.checkpoint import load_checkpoint, read_checkpoint
+from orstereo_ros.model.orstereo import count_parameters
+from orstereo_ros.training.data import SampleConfig, validation_set
+from orstereo_ros.training.loop import TrainConfig, Trainer, forward_mode
+
+# Main-run recipe (runs/orstereo_small/train_config.json) as the baseline.
+BASE_SAMPLE = SampleConfig(height=256, width=320, max_disparity=160.0, sgbm_init_fraction=0.35,
+                           sgbm_low_fraction=0.15, near_gt_fraction=0.0, photometric='full')
+# name -> (description, TrainConfig changes, ModelConfig overrides, SampleConfig changes)
+ARMS: dict[str, tuple[str, dict[str, Any], dict[str, Any], dict[str, Any]]] = {
+    'baseline': ('profile small, the main run\'s recipe', {}, {}, {}),
+    'gru48': ('ConvGRU hidden 48, motion 48 (wider RRU)', {},
+              {'hidden_dim': 48, 'motion_dim': 48}, {}),
+    'corr_r2': ('correlation radius 2 (5 taps) at levels 1-4', {}, {'corr_radius': 2}, {}),
+    'corr_l123': ('correlation at levels 1-3 only', {}, {'corr_levels': (1, 2, 3)}, {}),
+    'refine_sgbm': ('refine-mode estimates: 60 % SGBM, 30 % low-res SGBM, 10 % degraded GT',
+                    {}, {}, {'sgbm_init_fraction': 0.6, 'sgbm_low_fraction': 0.3}),
+    'full_heavy': ('75 % of steps in full (phase-1) mode', {'refine_fraction': 0.25}, {}, {}),
+    'mild_photometric': ('mild photometric differences', {}, {}, {'photometric': 'mild'}),
+}
+
+
+def arm_config(name: str, out: Path, base: SampleConfig, minutes: float, budget: str,
+               device: str, batch_size: int, threads: int, workers: int, seed: int
+               ) -> TrainConfig:
+    """The TrainConfig of one arm (its run folder is out/<name>)."""
+    _, train_changes, model_overrides, sample_changes = ARMS[name]
+    cfg = TrainConfig(run_dir=str(out / name), profile='small',
+                      sample=replace(base, **sample_changes), batch_size=batch_size,
+                      minutes=minutes if budget == 'wall' else 10**6,
+                      cpu_minutes=minutes if budget == 'cpu' else 0.0, device=device,
+                      threads=threads, workers=workers,
+                      seed=seed, checkpoint_minutes=5.0, validate_every=10**9,
+                      max_steps=60_000, model_overrides=dict(model_overrides))
+    return replace(cfg, **train_changes)
+
+
+@torch.no_grad()
+def score(weights: Path, samples: list[dict[str, torch.Tensor]], device: torch.device,
+          iters: int = 4) -> dict[str, float]:
+    """Mean EPE / bad-2 (non-occluded, px / %) of both modes on the validation samples."""
+    model, info = load_checkpoint(weights, device)
+    model.eval()
+    res: dict[str, list[float]] = {}
+    for s in samples:
+        b = {k: v[None].to(device) for k, v in s.items()}
+        gt = s['disp'][0].numpy()
+        noc = (s['valid'][0] & ~s['occluded'][0]).numpy()
+        for mode in ('full', 'refine'):
+            pred = forward_mode(model, b, mode, iters).disparity[0, 0].float().cpu().numpy()
+            res.setdefault(f'{mode}_epe', []).append(epe(pred, gt, noc))
+            res.setdefault(f'{mode}_bad2', []).append(bad_n(pred, gt, noc, 2.0))
+        init = s['d_init'][0].numpy()
+        res.setdefault('sgbm_epe', []).append(epe(init, gt, noc))
+        res.setdefault('sgbm_bad2', []).append(bad_n(init, gt, noc, 2.0))
+    out = {k: float(np.mean(v)) for k, v in res.items()}
+    out.update(steps=int(info.get('step', 0)), train_seconds=float(info.get('train_seconds', 0)),
+               parameters=count_parameters(model))
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--out', default='out/ablation', help='one run folder per arm goes here')
+    p.add_argument('--arms', nargs='+', default=list(ARMS), choices=sorted(ARMS))
+    p.add_argument('--minutes', type=float, default=30.0, help='budget per arm')
+    p.add_argument('--budget', choices=('cpu', 'wall'), default='cpu',
+                   help='minutes of CPU time (default) or of wall time per arm')
+    p.add_argument('--val-count', type=int, default=16, help='validation pairs')
+    p.add_argument('--batch-size', type=int, default=2)
+    p.add_argument('--device', default='cpu')
+    p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--workers', type=int, default=0)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--height', type=int, default=BASE_SAMPLE.height, help='crop height')
+    p.add_argument('--width', type=int, default=BASE_SAMPLE.width, help='crop width')
+    p.add_argument('--max-disparity', type=float, default=BASE_SAMPLE.max_disparity)
+    a = p.parse_args(argv)
+    out = Path(a.out)
+    device = torch.device(a.device)
+    base = replace(BASE_SAMPLE, height=a.height, width=a.width, max_disparity=a.max_disparity)
+    for name in a.arms:
+        cfg = arm_config(name, out, base, a.minutes, a.budget, a.device, a.batch_size,
+                         a.threads, a.workers, a.seed)
+        done = Path(cfg.run_dir) / 'arm_done.json'
+        if done.is_file():
+            continue
+        last = Path(cfg.run_dir) / 'last.safetensors'
+        if last.is_file():  # an interrupted arm gets what is left of its budget
+            spent = read_checkpoint(last)[2].get('train_seconds', 0.0) / 60
+            left = max(1e-3, a.minutes - spent)
+            cfg = replace(cfg, **({'cpu_minutes': left} if a.budget == 'cpu' else
+                                  {'minutes': left}))
+        trainer = Trainer(cfg)
+        trainer.run()
+        done.write_text(json.dumps({'loop_seconds': trainer.loop_seconds,
+                                    'config': asdict(cfg)}, indent=2, default=str))
+    val = validation_set(replace(base, sgbm_init_fraction=1.0, sgbm_low_fraction=0.0,
+                                 photometric='mild'), count=a.val_count)
+    results = {name: score(out / name / 'last.safetensors', val, device) for name in a.arms}
+    (out / 'results.json').write_text(json.dumps(results, indent=2))
+    print(f'\n{a.minutes:g} {a.budget} min per arm on {a.device}, batch {a.batch_size}; '
+          'validation: '
+          f'{len(val)} rendered pairs {base.height}x{base.width} (range '
+          f'{base.max_disparity:g}, mild photometric), '
+          'non-occluded pixels; refine = refining SGBM\n')
+    print('| arm | change | params | steps | network alone EPE / bad-2 % | refine SGBM '
+          'EPE / bad-2 % |')
+    print('|---|---|---:|---:|---:|---:|')
+    for name, r in results.items():
+        print(f'| {name} | {ARMS[name][0]} | {r["parameters"]:,} | {r["steps"]} | '
+              f'{r["full_epe"]:.2f} / {r["full_bad2"]:.1f} | {r["refine_epe"]:.2f} / '
+              f'{r["refine_bad2"]:.1f} |')
+    first = next(iter(results.values()))
+    print(f'| (sgbm alone) | | | | | {first["sgbm_epe"]:.2f} / {first["sgbm_bad2"]:.1f} |')
+
+
+if __name__ == '__main__':
+    main()
