@@ -27,8 +27,8 @@ from orstereo_ros.training.data import SampleConfig  # noqa: E402
 from orstereo_ros.training.loop import TrainConfig, Trainer  # noqa: E402
 
 # Settings of one invocation or one machine: never taken from a saved run.
-NOT_RESUMED = frozenset({'run_dir', 'minutes', 'device', 'threads', 'workers', 'no_amp',
-                         'cache', 'no_channels_last'})
+NOT_RESUMED = frozenset({'run_dir', 'minutes', 'cpu_minutes', 'device', 'threads', 'workers',
+                         'amp', 'channels_last', 'cache_dir'})
 _UNSET = object()
 
 
