@@ -12,9 +12,9 @@ from orstereo_ros.training.loop import TrainConfig, Trainer
 
 
 def test_two_arms_train_for_the_same_budget_and_are_scored_on_one_set(tmp_path, capsys):
-    argv = ['--out', str(tmp_path), '--arms', 'baseline', 'corr_r2', '--minutes', '0.05', '--budget', 'cpu',
-            '--val-count', '2', '--height', '64', '--width', '96', '--max-disparity', '24',
-            '--batch-size', '1', '--threads', '1', '--workers', '0']
+    argv = ['--out', str(tmp_path), '--arms', 'baseline', 'corr_r2', '--minutes', '0.05',
+            '--budget', 'cpu', '--val-count', '2', '--height', '64', '--width', '96',
+            '--max-disparity', '24', '--batch-size', '1', '--threads', '1', '--workers', '0']
     ablation.main(argv)
     results = json.loads((tmp_path / 'results.json').read_text())
     assert list(results) == ['baseline', 'corr_r2']
