@@ -11,25 +11,38 @@
   <maintainer email="orstereo@example.com">orstereo_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every third-party import of orstereo_ros/ and launch/ is declared here with its rosdep
+       key (ROS packages by name; Python packages with the keys of rosdistro's
+       rosdep/python.yaml); test/test_package_dependencies.py checks it.
+       Three imports have no rosdep key we know of and are pip requirements instead
+       (README, "In a ROS 2 workspace"):
+         safetensors        (import safetensors: model checkpoints)
+         mcap               (import mcap: bag reader and writer)
+         mcap-ros2-support  (import mcap_ros2: CDR decoding of bag messages)
+       pip install safetensors mcap mcap-ros2-support -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>stereo_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-skimage</exec_depend>
+  <!-- The learned backends; without torch the node runs sgbm (docs/NODE.md). The distribution
+       package can be older than the torch the code is tested with (2.13) and CPU only: for
+       CUDA, install the PyTorch wheel with pip instead. -->
+  <exec_depend>python3-torch</exec_depend>
 
-  <test_depend>ament_copyright</test_depend>
-  <test_depend>ament_flake8</test_depend>
-  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-opencv</test_depend>
-  <test_depend>launch_testing</test_depend>
-  <test_depend>launch_testing_ros</test_depend>
+  <test_depend>lifecycle_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

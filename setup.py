@@ -19,29 +19,29 @@ data_files = [
     ('share/' + package_name, ['package.xml']),
     (os.path.join('share', package_name, 'config'), _files('config/*.yaml')),
     (os.path.join('share', package_name, 'launch'), _files('launch/*.launch.py')),
+    (os.path.join('share', package_name, 'rviz'), _files('rviz/*.rviz')),
+    (os.path.join('share', package_name, 'foxglove'), _files('foxglove/*.json')),
 ]
-weights = _files('orstereo_ros/weights/*.safetensors')
-if weights:
-    data_files.append((os.path.join('share', package_name, 'weights'), weights))
 
 # Executables: each is a console script (lib/orstereo_ros/<name>, found by `ros2 run`) and
 # also runs as `python -m orstereo_ros.<name>`.
-executables = ['stereo_node', 'replay', 'record', 'process_bag', 'make_sample_bag', 'evaluate',
-               'train', 'benchmark']
+executables = ['stereo_node', 'stereo_lifecycle_node', 'replay', 'record', 'process_bag',
+               'make_sample_bag', 'evaluate', 'train', 'benchmark']
 
 setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    # The shipped weights live in the package only: the engine finds them through __file__
+    # (engine.default_weights_path), hence zip_safe=False; there is no copy in share/.
     package_data={package_name: ['weights/*.safetensors']},
     data_files=data_files,
     install_requires=['setuptools'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='orstereo_ros maintainers',
     maintainer_email='orstereo@example.com',
     description='High-resolution learned stereo depth (ORStereo) for ROS 2',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [f'{name} = {package_name}.{name}:main' for name in executables],
     },

@@ -2,10 +2,12 @@
 
     ros2 launch orstereo_ros orstereo.launch.py namespace:=stereo
 
-subscribes /stereo/left/image_rect, /stereo/left/camera_info, /stereo/right/... and publishes
-/stereo/disparity, /stereo/depth, /stereo/depth/camera_info, /stereo/occlusion,
-/stereo/points2 (and /diagnostics). `left_namespace` / `right_namespace` move the inputs
-(e.g. left_namespace:=/cam/left), `disparity_topic` etc. rename outputs. Parameters come from
+subscribes /stereo/left/image_rect, /stereo/left/camera_info, /stereo/right/... (or their
+/compressed topics with image_transport:=compressed; the cloud's colour from
+left/image_rect_color when published) and publishes /stereo/disparity, /stereo/depth/image_rect,
+/stereo/depth/camera_info, /stereo/occlusion, /stereo/points2 (and /diagnostics).
+`left_namespace` / `right_namespace` move the inputs (e.g. left_namespace:=/cam/left),
+`disparity_topic` etc. rename outputs. Parameters come from
 `params_file` (default: share/orstereo_ros/config/orstereo.yaml); the arguments `backend`,
 `weights`, `device`, `approximate_sync`, `always_process` override it when non-empty.
 """
@@ -27,9 +29,10 @@ OVERRIDES = {
     'device': ('', 'auto | cpu | cuda | cuda:N'),
     'approximate_sync': ('', 'true | false'),
     'always_process': ('', 'true: process without subscribers (bag runs)'),
+    'image_transport': ('', 'raw | compressed (<side>/image_rect/compressed)'),
 }
-OUTPUT_TOPICS = ('disparity', 'depth', 'depth/camera_info', 'occlusion',
-                 'occlusion_probability', 'points2')
+OUTPUT_TOPICS = ('disparity', 'depth/image_rect', 'depth/camera_info', 'occlusion',
+                 'occlusion_probability', 'points2', 'confidence', 'disparity/image_color')
 
 
 def _join(namespace: str, name: str) -> str:
@@ -45,13 +48,18 @@ def launch_setup(context: LaunchContext) -> list[Node]:
     """The node, with remappings and overrides resolved from the launch arguments."""
     arg = {name: LaunchConfiguration(name).perform(context) for name in
            ('namespace', 'left_namespace', 'right_namespace', 'params_file', 'use_sim_time',
-            'log_level', 'node_name', *OVERRIDES, *(f'{t.replace("/", "_")}_topic'
-                                                   for t in OUTPUT_TOPICS))}
+            'log_level', 'node_name', 'rviz', 'rviz_config', *OVERRIDES,
+            *(f'{t.replace("/", "_")}_topic' for t in OUTPUT_TOPICS))}
     left, right = arg['left_namespace'], arg['right_namespace']
+    # A remap moves one exact name, so the transport and colour topics get their own.
     remappings = [
         ('left/image_rect', _join(left, 'image_rect')),
+        ('left/image_rect/compressed', _join(left, 'image_rect/compressed')),
+        ('left/image_rect_color', _join(left, 'image_rect_color')),
+        ('left/image_rect_color/compressed', _join(left, 'image_rect_color/compressed')),
         ('left/camera_info', _join(left, 'camera_info')),
         ('right/image_rect', _join(right, 'image_rect')),
+        ('right/image_rect/compressed', _join(right, 'image_rect/compressed')),
         ('right/camera_info', _join(right, 'camera_info')),
     ]
     for topic in OUTPUT_TOPICS:
@@ -60,7 +68,7 @@ def launch_setup(context: LaunchContext) -> list[Node]:
             remappings.append((topic, target))
     overrides = {name: _bool_or_str(arg[name]) for name in OVERRIDES if arg[name]}
     overrides['use_sim_time'] = _bool_or_str(arg['use_sim_time'])
-    return [Node(
+    nodes = [Node(
         package='orstereo_ros',
         executable='stereo_node',
         name=arg['node_name'],
@@ -70,11 +78,18 @@ def launch_setup(context: LaunchContext) -> list[Node]:
         remappings=remappings,
         arguments=['--ros-args', '--log-level', arg['log_level']],
     )]
+    if _bool_or_str(arg['rviz']) is True:  # rviz2 with the package's view of the outputs
+        nodes.append(Node(package='rviz2', executable='rviz2', name='rviz2', output='screen',
+                          arguments=['-d', arg['rviz_config']],
+                          parameters=[{'use_sim_time': overrides['use_sim_time']}]))
+    return nodes
 
 
 def generate_launch_description() -> LaunchDescription:
     default_params = os.path.join(
         get_package_share_directory('orstereo_ros'), 'config', 'orstereo.yaml')
+    default_rviz = os.path.join(
+        get_package_share_directory('orstereo_ros'), 'rviz', 'orstereo.rviz')
     args = [
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace of the node and its topics'),
@@ -91,6 +106,10 @@ def generate_launch_description() -> LaunchDescription:
                               description='name of the node'),
         DeclareLaunchArgument('log_level', default_value='info',
                               description='debug | info | warn | error'),
+        DeclareLaunchArgument('rviz', default_value='false',
+                              description='true: also start rviz2 with rviz_config'),
+        DeclareLaunchArgument('rviz_config', default_value=default_rviz,
+                              description='RViz config (its topics are in /stereo)'),
     ]
     args += [DeclareLaunchArgument(name, default_value=default, description=description)
              for name, (default, description) in OVERRIDES.items()]

@@ -5,9 +5,9 @@
 
 1. Starts `python -m orstereo_ros.stereo_node` in /stereo (always_process, the chosen backend;
    the node itself falls back to sgbm, with a warning, when the orstereo weights are missing).
-2. Records its outputs (disparity, occlusion, points2, depth) into <out>/outputs (MCAP), with
-   the Recorder of `orstereo_ros.record` running in this process, which also reads the node's
-   /diagnostics (the backend that really ran, latency, dropped sets).
+2. Records its outputs (disparity, occlusion, points2, depth/image_rect) into <out>/outputs
+   (MCAP), with the Recorder of `orstereo_ros.record` running in this process, which also
+   reads the node's /diagnostics (the backend that really ran, latency, dropped sets).
 3. Replays the bag (orstereo_ros.bag.player, as `python -m orstereo_ros.replay` does) at a rate
    the backend keeps up with: the node is latest-wins, so frames that come faster than it
    processes them would be dropped.
@@ -47,7 +47,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BAG = REPO / 'samples' / 'rendered_stereo'
 NAMESPACE = '/stereo'
 OUTPUTS = [f'{NAMESPACE}/disparity', f'{NAMESPACE}/occlusion', f'{NAMESPACE}/points2',
-           f'{NAMESPACE}/depth']
+           f'{NAMESPACE}/depth/image_rect']
 DISPARITY_TOPIC = OUTPUTS[0]
 RECORD_DEPTH = 10
 # Seconds between replayed frames per backend (the default --rate is the bag's frame period

@@ -19,3 +19,7 @@ class CheckpointError(OrstereoError):
 
 class BagError(OrstereoError):
     """Unreadable, truncated or inconsistent bag."""
+
+
+class BackendError(OrstereoError):
+    """A backend that cannot be built here (e.g. PyTorch not importable)."""

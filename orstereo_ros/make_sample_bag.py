@@ -2,6 +2,7 @@
 
     python -m orstereo_ros.make_sample_bag moto --scene ../shared/data/middlebury2014_Q_motorcycle
     python -m orstereo_ros.make_sample_bag out_bag --synthetic --size 320x240 --frames 5
+    python -m orstereo_ros.make_sample_bag out_png --synthetic --compressed png
 """
 
 from __future__ import annotations
@@ -38,7 +39,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help='disparity range of rendered scenes, px (default 48)')
     p.add_argument('--seed', type=int, default=0, help='first render seed (default 0)')
     p.add_argument('--namespace', default='/stereo', help="topic namespace (default '/stereo')")
-    p.add_argument('--compression', choices=['none', 'zstd', 'lz4'], default='zstd')
+    p.add_argument('--compression', choices=['none', 'zstd', 'lz4'], default='zstd',
+                   help='MCAP chunk compression (default zstd)')
+    p.add_argument('--compressed', choices=['png', 'jpeg'], default=None,
+                   help='write the images as sensor_msgs/CompressedImage on '
+                   '<side>/image_rect/compressed (image_transport compressed), png (lossless) '
+                   'or jpeg; default raw Image on <side>/image_rect')
+    p.add_argument('--jpeg-quality', type=int, default=95, help='jpeg quality (default 95)')
     return p
 
 
@@ -49,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         print('make_sample_bag: --frames >= 1, --rate > 0 and 0 < --scale <= 1 required',
               file=sys.stderr)
         return 2
-    spec = SampleSpec(namespace=args.namespace, rate_hz=args.rate, compression=args.compression)
+    spec = SampleSpec(namespace=args.namespace, rate_hz=args.rate, compression=args.compression,
+                      image_format=args.compressed or 'raw', jpeg_quality=args.jpeg_quality)
     try:
         if args.synthetic:
             width, height = args.size
@@ -61,8 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'make_sample_bag: {err}', file=sys.stderr)
         return 1
     where = f', ground truth in {gt}' if gt else ', no ground truth'
-    print(f'{args.output}: {count} stereo frames on {spec.topic("left", "image_rect")} '
-          f'and {spec.topic("right", "image_rect")}{where}')
+    print(f'{args.output}: {count} stereo frames on {spec.topic("left", spec.image_leaf)} '
+          f'and {spec.topic("right", spec.image_leaf)}{where}')
     return 0
 
 

@@ -1,4 +1,4 @@
-"""process_bag: offline stereo on recorded bags (no DDS); writes disparity, occlusion, points2.
+"""process_bag: offline stereo on recorded bags (no DDS): disparity, occlusion, points2, depth.
 
     python -m orstereo_ros.process_bag flight_bag -o flight_depth --backend sgbm
     python -m orstereo_ros.process_bag flights/ -o depth/      # every bag in a folder
@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--inputs-copied', choices=['none', 'stereo', 'all'], default='stereo',
                    dest='copied', help='input topics copied to the output (default stereo)')
     p.add_argument('--no-points', action='store_true', help='do not write points2')
+    p.add_argument('--no-depth', action='store_true',
+                   help='do not write depth/image_rect and depth/camera_info')
     p.add_argument('--avoid-point-cloud-padding', action='store_true',
                    help='16/12 bytes per point instead of 32/16')
     p.add_argument('--no-color', action='store_true', help='points2 without rgb')
@@ -172,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     options = ProcessOptions(
         backend=args.backend, backend_options=backend_options,
         max_disparity=args.max_disparity, inputs=args.copied, point_cloud=not args.no_points,
+        depth=not args.no_depth,
         padded=not args.avoid_point_cloud_padding, use_color=not args.no_color,
         stride=args.stride, organized=not args.unorganized,
         occlusion_threshold=args.occlusion_threshold, slop_ns=round(args.slop * 1e9),

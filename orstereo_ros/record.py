@@ -1,6 +1,8 @@
 """record: write live topics to an MCAP bag (a small `ros2 bag record` for our outputs).
 
     python -m orstereo_ros.record out_bag --topics /stereo/disparity /stereo/points2 --idle 3
+
+ROS arguments go after --ros-args; only those reach rcl.
 """
 
 from __future__ import annotations
@@ -12,7 +14,11 @@ import time
 from orstereo_ros.bag.recorder import Recorder
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import OrstereoError
-from orstereo_ros.ros.signals import init_rclpy_without_signal_handlers, stop_event_on_signals
+from orstereo_ros.ros.signals import (
+    init_rclpy_without_signal_handlers,
+    split_ros_args,
+    stop_event_on_signals,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,13 +38,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (Ctrl-C / SIGTERM finish the bag cleanly)."""
-    args = build_parser().parse_args(argv)
+    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(own)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
     stop = stop_event_on_signals()
-    init_rclpy_without_signal_handlers()
+    init_rclpy_without_signal_handlers(ros_args, program='record')
     node = Node('orstereo_record')
     executor = SingleThreadedExecutor()
     executor.add_node(node)

@@ -2,6 +2,9 @@
 
     python -m orstereo_ros.replay flight_bag --rate 0.5 --loop \\
         --remap /stereo/left/image_rect:=/cam/left/image_rect --clock 100
+
+ROS arguments go after --ros-args (e.g. `--ros-args -r __node:=player --log-level debug`);
+only those reach rcl.
 """
 
 from __future__ import annotations
@@ -12,7 +15,11 @@ import sys
 from orstereo_ros.bag.player import PlayOptions, play
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.errors import OrstereoError
-from orstereo_ros.ros.signals import init_rclpy_without_signal_handlers, stop_event_on_signals
+from orstereo_ros.ros.signals import (
+    init_rclpy_without_signal_handlers,
+    split_ros_args,
+    stop_event_on_signals,
+)
 
 
 def _remap(text: str) -> tuple[str, str]:
@@ -47,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(own)
     import rclpy
     from rclpy.node import Node
 
@@ -56,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
                           loops=args.loops, remap=dict(args.remap), topics=args.topics,
                           clock_hz=args.clock, delay_s=args.delay,
                           wait_for_subscribers_s=args.wait_for_subscribers)
-    init_rclpy_without_signal_handlers()
+    init_rclpy_without_signal_handlers(ros_args, program='replay')
     node = Node('orstereo_replay')
     bar = None
     try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -22,8 +23,10 @@ from orstereo_ros.ros.shutdown import ShutdownSignals
 SPIN_PERIOD_S = 0.1  # the spin looks at the shutdown signals this often
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Spin a StereoNode until SIGINT / SIGTERM, then finish the set in flight and exit.
+def main(argv: list[str] | None = None,
+         node_factory: Callable[[], StereoNode] = StereoNode) -> int:
+    """Spin a StereoNode (or what `node_factory` builds, e.g. the lifecycle node) until
+    SIGINT / SIGTERM, then finish the set in flight and exit.
 
     rclpy gets no signal handlers: it would shut the context down at once, under the worker
     that is still publishing. Returns 0 after a signal, 1 when a start-up parameter is invalid.
@@ -35,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     status = 0
     try:
-        node = StereoNode()
+        node = node_factory()
         signals.interruptible = False
         executor = SingleThreadedExecutor()
         executor.add_node(node)

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-EXECUTABLES = ['stereo_node', 'replay', 'process_bag', 'make_sample_bag', 'evaluate', 'train',
-               'benchmark']
+EXECUTABLES = ['stereo_node', 'stereo_lifecycle_node', 'replay', 'process_bag',
+               'make_sample_bag', 'evaluate', 'train', 'benchmark']
 
 
 def _colcon() -> list[str]:
@@ -66,6 +66,8 @@ def test_ament_index_finds_the_executable_like_ros2_run(install_prefix, monkeypa
     assert (share / 'package.xml').is_file()
     assert (share / 'config' / 'orstereo.yaml').is_file()
     assert (share / 'launch' / 'orstereo.launch.py').is_file()
+    assert (share / 'rviz' / 'orstereo.rviz').is_file()
+    assert (share / 'foxglove' / 'orstereo_layout.json').is_file()
     marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'orstereo_ros'
     assert marker.is_file()
 
@@ -77,6 +79,36 @@ def test_installed_package_contains_the_python_modules(install_prefix):
         assert (site / 'orstereo_ros' / module).is_file(), module
     assert not (site / 'test').exists()
 
+
+
+def test_shipped_weights_are_installed_once_inside_the_package_where_the_engine_looks(
+        install_prefix):
+    site = next((install_prefix / 'lib').glob('python3*/site-packages'))
+    shipped = sorted(p.name for p in (REPO / 'orstereo_ros' / 'weights').glob('*.safetensors'))
+    installed = sorted(p.name for p in (site / 'orstereo_ros' / 'weights').glob('*.safetensors'))
+    assert installed == shipped
+    assert not (install_prefix / 'share' / 'orstereo_ros' / 'weights').exists()
+    env = dict(os.environ, PYTHONPATH=str(site))
+    found = subprocess.run(
+        [sys.executable, '-c', 'import orstereo_ros.engine.engine as e; '
+         'print(e.default_weights_path())'], cwd=install_prefix, env=env, capture_output=True,
+        text=True, timeout=120, check=True).stdout.strip()
+    assert Path(found).parent == site / 'orstereo_ros' / 'weights'
+    assert Path(found).is_file() == bool(shipped)
+
+
+def _setup_keywords() -> dict[str, object]:
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    call = next(n for n in ast.walk(tree) if isinstance(n, ast.Call)
+                and getattr(n.func, 'id', None) == 'setup')
+    return {k.arg: k.value for k in call.keywords}
+
+
+def test_setup_py_is_not_zip_safe_and_has_no_tests_require():
+    keywords = _setup_keywords()
+    assert 'tests_require' not in keywords  # unknown to current setuptools
+    # the weights are found through __file__, which a zipped egg does not have
+    assert ast.literal_eval(keywords['zip_safe']) is False
 
 def test_package_xml_is_format_3_with_the_runtime_dependencies():
     root = ET.parse(REPO / 'package.xml').getroot()

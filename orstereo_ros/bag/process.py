@@ -24,10 +24,13 @@ __all__ = [
 ]
 
 IMAGE = 'sensor_msgs/msg/Image'
+COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
+COMPRESSED_SUFFIX = '/compressed'  # image_transport: <image topic>/compressed
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 # Preferred left image names, best first (stereo_image_proc subscribes to image_rect).
 _IMAGE_NAMES = ('image_rect', 'image_rect_color', 'image_rect_mono', 'image_raw', 'image')
-OUTPUT_TOPICS = ('disparity', 'occlusion', 'points2')
+# As the live node names them; depth/image_rect + depth/camera_info are a REP 118 pair.
+OUTPUT_TOPICS = ('disparity', 'occlusion', 'points2', 'depth/image_rect', 'depth/camera_info')
 # Every output bag carries these rosbag2 custom_data keys (metadata.yaml, and the MCAP 'rosbag2'
 # record of a bare .mcap): OUTPUT_KEY marks it as ours, so that a rerun over a folder skips it.
 OUTPUT_KEY = 'orstereo_ros.output'      # 'process_bag'
@@ -63,9 +66,17 @@ class StereoTopics(NamedTuple):
         return f'{self.namespace.rstrip("/")}/{name}' if self.namespace.strip('/') else f'/{name}'
 
 
+def _base_topic(image_topic: str) -> str:
+    """The image topic a transport topic belongs to ('.../image_rect/compressed' ->
+    '.../image_rect'); a raw topic is its own base."""
+    if image_topic.endswith(COMPRESSED_SUFFIX):
+        return image_topic[:-len(COMPRESSED_SUFFIX)]
+    return image_topic
+
+
 def _info_topic(image_topic: str) -> str:
     """Sibling camera_info of an image topic (image_transport's getCameraInfoTopic)."""
-    return image_topic.rsplit('/', 1)[0] + '/camera_info'
+    return _base_topic(image_topic).rsplit('/', 1)[0] + '/camera_info'
 
 
 def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None = None,
@@ -74,7 +85,9 @@ def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None =
     """Find '<ns>/left/<image>' + '<ns>/right/<image>' Image topics and their camera_info.
 
     Names given explicitly win; the rest are derived (camera_info as a sibling of the image,
-    the right image by replacing 'left' with 'right').
+    the right image by replacing 'left' with 'right'). A pair recorded compressed
+    ('<ns>/left/<image>/compressed', sensor_msgs/CompressedImage, image_transport's naming)
+    is found too; raw images win when a bag holds both.
 
     Raises:
         BagError: nothing found, several candidate pairs, missing or mistyped topics.
@@ -91,20 +104,26 @@ def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None =
     left_info, right_info = norm(left_info), norm(right_info)
     if left_image is None:
         images = [t for t, info in topics.items() if info.type == IMAGE]
+        compressed = [t for t, info in topics.items() if info.type == COMPRESSED_IMAGE
+                      and t.endswith(COMPRESSED_SUFFIX)]
         pairs = []
         for name in _IMAGE_NAMES:
-            for topic in images:
-                head, _, leaf = topic.rpartition('/')
-                if leaf == name and head.endswith('left'):
-                    right = head[:-len('left')] + 'right/' + leaf
-                    if right in topics:
-                        pairs.append((topic, right))
+            for candidates, suffix in ((images, ''), (compressed, COMPRESSED_SUFFIX)):
+                for topic in candidates:
+                    head, _, leaf = _base_topic(topic).rpartition('/')
+                    if leaf == name and head.endswith('left'):
+                        right = head[:-len('left')] + 'right/' + leaf + suffix
+                        if right in topics:
+                            pairs.append((topic, right))
+                if pairs:
+                    break
             if pairs:
                 break
         if not pairs:
             msg = (f'no stereo pair found in {source}: expected Image topics <ns>/left/image_rect '
-                   f'and <ns>/right/image_rect (or image_rect_color, image_raw); Image topics '
-                   f'are {sorted(images)}. Name them with --left-image/--right-image')
+                   f'and <ns>/right/image_rect (or image_rect_color, image_raw; or their '
+                   f'/compressed CompressedImage topics); Image and CompressedImage topics are '
+                   f'{sorted(images + compressed)}. Name them with --left-image/--right-image')
             raise BagError(msg)
         if len(pairs) > 1 and right_image is None:
             msg = (f'several stereo pairs in {source}: {pairs}; choose one with --left-image '
@@ -127,12 +146,13 @@ def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None =
             msg = (f'no {what} topic in {source} (looked for a camera_info sibling of the '
                    f'images); name it with --left-info/--right-info')
             raise BagError(msg)
-    for name, expected in ((left_image, IMAGE), (right_image, IMAGE), (left_info, CAMERA_INFO),
-                           (right_info, CAMERA_INFO)):
-        if topics[name].type != expected:
+    for name, expected in ((left_image, (IMAGE, COMPRESSED_IMAGE)),
+                           (right_image, (IMAGE, COMPRESSED_IMAGE)),
+                           (left_info, (CAMERA_INFO,)), (right_info, (CAMERA_INFO,))):
+        if topics[name].type not in expected:
             raise BagError(f'topic {name} in {source} has type {topics[name].type}, '
-                           f'expected {expected}')
-    head = left_image.rpartition('/')[0]
+                           f'expected {" or ".join(expected)}')
+    head = _base_topic(left_image).rpartition('/')[0]
     namespace = head[:-len('left')].rstrip('/') if head.endswith('left') else head
     return StereoTopics(left_image, right_image, left_info, right_info, namespace)
 
@@ -269,6 +289,7 @@ class ProcessOptions:
     max_disparity: float | None = None
     inputs: str = 'stereo'  # 'none' | 'stereo' | 'all': input topics copied to the output
     point_cloud: bool = True
+    depth: bool = True  # depth/image_rect (32FC1 m, NaN invalid) + depth/camera_info
     padded: bool = True
     use_color: bool = True
     stride: int = 1
@@ -290,6 +311,7 @@ class ProcessSummary:
     failures: int = 0
     seconds: list[float] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
+    float_rescaled: int = 0  # frames whose float images were scaled into [0, 1]
 
     @property
     def mean_seconds(self) -> float:
@@ -303,7 +325,9 @@ class ProcessSummary:
 
     def line(self) -> str:
         """The one-line summary printed at the end."""
-        return (f'{self.input}: {self.frames} frames, {self.failures} failures, '
+        rescaled = (f', {self.float_rescaled} float pairs rescaled to [0, 1]'
+                    if self.float_rescaled else '')
+        return (f'{self.input}: {self.frames} frames, {self.failures} failures{rescaled}, '
                 f'{self.mean_seconds:.3f} s/frame -> {self.output}')
 
 
@@ -315,19 +339,60 @@ def _occlusion_image(occlusion: np.ndarray, header: Any) -> Any:
     return numpy_to_image(mono, 'mono8', header=header)
 
 
-def process_frame(backend: Any, frame: Frame, options: ProcessOptions
+def decode_pair(frame: Frame, warn: Callable[[str], None] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's images for the engine, decoded as the live node does: Image or
+    CompressedImage (image_codec.stereo_image_to_array), and a float pair outside [0, 1]
+    scaled to [0, 1] with one gain (image_codec.scale_float_pair), reported to `warn`.
+
+    Raises:
+        InputError: an image cannot be decoded, holds NaN/inf, or the two differ in size.
+    """
+    from orstereo_ros.errors import InputError
+    from orstereo_ros.ros.image_codec import scale_float_pair, stereo_image_to_array
+
+    images = []
+    for side, msg in (('left', frame.left), ('right', frame.right)):
+        try:
+            img = stereo_image_to_array(msg)
+        except InputError as err:
+            raise InputError(f'{side} image: {err}') from err
+        if img.dtype.kind == 'f' and not np.isfinite(img).all():
+            bad = int(np.count_nonzero(~np.isfinite(img)))
+            raise InputError(f'{side} image: {bad} NaN/inf pixels')
+        images.append(img)
+    if images[0].shape[:2] != images[1].shape[:2]:
+        raise InputError(f'left and right images differ in size: {images[0].shape[:2]} and '
+                         f'{images[1].shape[:2]}')
+    left, right, observed = scale_float_pair(images[0], images[1])
+    if observed is not None and warn is not None:
+        enc = getattr(frame.left, 'encoding', 'float')
+        warn(f'{enc} images hold values in [{observed[0]:.6g}, {observed[1]:.6g}], outside '
+             f'[0, 1]: both scaled to [0, 1] with one gain')
+    return left, right
+
+
+def process_frame(backend: Any, frame: Frame, options: ProcessOptions,
+                  warn: Callable[[str], None] | None = None
                   ) -> tuple[dict[str, Any], dict[str, float]]:
     """Run the backend on one frame; return {output name: message} and the timings.
 
+    Args:
+        warn: told when the frame's float images were rescaled (see decode_pair).
     Raises:
         OrstereoError: bad input (calibration, encoding, sizes) or a backend failure.
     """
     from orstereo_ros.geometry import StereoGeometry
-    from orstereo_ros.ros.image_codec import image_to_rgb, make_header
-    from orstereo_ros.ros.messages import make_disparity_image, make_point_cloud
+    from orstereo_ros.ros.image_codec import make_header
+    from orstereo_ros.ros.messages import (
+        camera_info_with_header,
+        make_depth_image,
+        make_disparity_image,
+        make_point_cloud,
+    )
 
     geometry = StereoGeometry.from_camera_info(frame.left_info, frame.right_info)
-    left, right = image_to_rgb(frame.left), image_to_rgb(frame.right)
+    left, right = decode_pair(frame, warn)
     result = backend.infer(left, right)
     # The left image's stamp and frame_id (as the live node): a camera_info recorded once, or
     # sparsely, has a stamp of its own that is not the frame's.
@@ -341,6 +406,11 @@ def process_frame(backend: Any, frame: Frame, options: ProcessOptions
             result.disparity, geometry, header, colour=left if options.use_color else None,
             organized=options.organized, padded=options.padded, stride=options.stride,
             mask=mask)
+    if options.depth:
+        disparity = np.asarray(result.disparity, dtype=np.float32)
+        out['depth/image_rect'] = make_depth_image(geometry.depth_from_disparity(disparity),
+                                                   header)
+        out['depth/camera_info'] = camera_info_with_header(frame.left_info, header)
     return out, dict(result.timings)
 
 
@@ -358,12 +428,14 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
     """Process every stereo frame of a bag into a new bag.
 
     The output holds the copied inputs (options.inputs) plus `<ns>/disparity`
-    (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8 Image) and `<ns>/points2`
-    (PointCloud2), each with the header (stamp, frame_id) of its left image. Its custom_data
-    marks it as ours (OUTPUT_KEY) with STATUS_KEY 'complete', or 'interrupted' (Ctrl-C,
-    SIGTERM) / 'partial' (an exception) with the frames processed until then; it is a finished,
-    valid bag in every case (see BagWriter), also when the input is damaged part way
-    (everything readable before the damage is processed; the damage is in summary.errors).
+    (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8 Image), `<ns>/points2` (PointCloud2)
+    and `<ns>/depth/image_rect` (32FC1 m, NaN invalid) with `<ns>/depth/camera_info` (the left
+    camera's; options.depth), each with the header (stamp, frame_id) of its left image. The
+    images may be raw or compressed (decode_pair). Its custom_data marks it as ours
+    (OUTPUT_KEY) with STATUS_KEY 'complete', or 'interrupted' (Ctrl-C, SIGTERM) / 'partial'
+    (an exception) with the frames processed until then; it is a finished, valid bag in every
+    case (see BagWriter), also when the input is damaged part way (everything readable before
+    the damage is processed; the damage is in summary.errors).
     A message that cannot be decoded is a counted failure, named in summary.errors, and the
     frames after it are processed.
 
@@ -472,8 +544,15 @@ def _add_failures(summary: ProcessSummary, pairer: FramePairer, decode_errors: l
 def _process(backend: Any, frame: Frame, options: ProcessOptions, stereo: StereoTopics,
              writer: BagWriter, summary: ProcessSummary, log: Callable[[str], None]) -> None:
     start = time.perf_counter()
+
+    def rescaled(message: str) -> None:
+        summary.float_rescaled += 1
+        if summary.float_rescaled == 1:  # once per bag; the count is in the summary line
+            log(f'warning: frame at stamp {frame.stamp_ns} ns: {message} (and every such '
+                f'frame after it; publish float images in [0, 1], or mono8 / mono16)')
+
     try:
-        outputs, _ = process_frame(backend, frame, options)
+        outputs, _ = process_frame(backend, frame, options, rescaled)
     except (OrstereoError, ValueError) as err:
         summary.failures += 1
         log(f'frame at stamp {frame.stamp_ns} ns failed: {err}')

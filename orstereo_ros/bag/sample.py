@@ -52,6 +52,15 @@ class SampleSpec:
     start_ns: int = T0_NS
     left_frame_id: str = 'stereo_left_optical_frame'
     compression: Compression | str = Compression.ZSTD
+    # 'raw' (Image on <side>/image_rect), or 'png' / 'jpeg': CompressedImage on
+    # <side>/image_rect/compressed, as image_transport's compressed plugin publishes.
+    image_format: str = 'raw'
+    jpeg_quality: int = 95
+
+    @property
+    def image_leaf(self) -> str:
+        """'image_rect', or 'image_rect/compressed' for a compressed image_format."""
+        return 'image_rect' if self.image_format == 'raw' else 'image_rect/compressed'
 
     def topic(self, side: str, leaf: str) -> str:
         """e.g. topic('left', 'image_rect') -> '/stereo/left/image_rect'."""
@@ -162,17 +171,23 @@ def load_ground_truth(bag: str | os.PathLike[str]) -> GroundTruth | None:
 
 def write_sample_bag(output: str | os.PathLike[str], frames: Iterator[SampleFrame],
                      spec: SampleSpec | None = None) -> tuple[int, Path | None]:
-    """Write rectified rgb8 Images + CameraInfo on <ns>/{left,right}/{image_rect,camera_info}.
+    """Write rectified rgb8 Images + CameraInfo on <ns>/{left,right}/{image_rect,camera_info}
+    (spec.image_format 'png' / 'jpeg': CompressedImage on <side>/image_rect/compressed).
 
     Returns:
         (frames written, GT path or None). Identical consecutive GT frames are stored once.
     Raises:
         BagError: output exists; InputError: left/right sizes differ.
     """
-    from orstereo_ros.ros.image_codec import numpy_to_image
+    from orstereo_ros.ros.image_codec import numpy_to_compressed, numpy_to_image
     from orstereo_ros.ros.messages import camera_info_pair_from_calib
 
     spec = spec or SampleSpec()
+    if spec.image_format not in ('raw', 'png', 'jpeg'):
+        raise BagError(f"image_format: expected 'raw', 'png' or 'jpeg', got "
+                       f'{spec.image_format!r}')
+    image_type = ('sensor_msgs/msg/Image' if spec.image_format == 'raw' else
+                  'sensor_msgs/msg/CompressedImage')
     output = Path(output)
     gt_path = ground_truth_path(output)
     if gt_path.exists():
@@ -186,8 +201,7 @@ def write_sample_bag(output: str | os.PathLike[str], frames: Iterator[SampleFram
     right_frame = spec.left_frame_id.replace('left', 'right')
     with BagWriter(output, compression=spec.compression) as writer:
         for side in ('left', 'right'):
-            writer.add_topic(spec.topic(side, 'image_rect'), 'sensor_msgs/msg/Image',
-                             SENSOR_DATA)
+            writer.add_topic(spec.topic(side, spec.image_leaf), image_type, SENSOR_DATA)
             writer.add_topic(spec.topic(side, 'camera_info'), 'sensor_msgs/msg/CameraInfo',
                              SENSOR_DATA)
         for i, frame in enumerate(frames):
@@ -203,9 +217,13 @@ def write_sample_bag(output: str | os.PathLike[str], frames: Iterator[SampleFram
                                               ('right', frame.right, infos[1], right_frame)):
                 enc = 'rgb8' if img.ndim == 3 else 'mono8'
                 writer.write(spec.topic(side, 'camera_info'), info, stamp)
-                writer.write(spec.topic(side, 'image_rect'),
-                             numpy_to_image(np.ascontiguousarray(img), enc, frame_id=frame_id,
-                                            stamp=stamp), stamp)
+                pixels = np.ascontiguousarray(img)
+                if spec.image_format == 'raw':
+                    msg = numpy_to_image(pixels, enc, frame_id=frame_id, stamp=stamp)
+                else:
+                    msg = numpy_to_compressed(pixels, spec.image_format, frame_id=frame_id,
+                                              stamp=stamp, quality=spec.jpeg_quality)
+                writer.write(spec.topic(side, spec.image_leaf), msg, stamp)
             stamps.append(stamp)
             if frame.disparity is not None:
                 same = bool(gts) and gts[-1] is frame.disparity

@@ -171,7 +171,8 @@ class BagWriter:
             qos: offered QoS profile(s) stored as offered_qos_profiles (default: reliable,
                 keep_last 10, which every subscriber accepts).
             definition: schema text; default the installed .msg files, concatenated as
-                rosbag2 does. Pass the source schema when copying topics between bags.
+                rosbag2 does. Pass the source schema when copying topics between bags. Used
+                by the first topic of a type only: a type has one schema (as in rosbag2).
             encoding: schema encoding of `definition` ('ros2msg' or 'ros2idl').
             topic_type_hash: RIHS01 hash; default from the installed type description.
         """
@@ -187,9 +188,10 @@ class BagWriter:
         profiles = [RELIABLE] if qos is None else [qos] if isinstance(qos, QosProfile) \
             else list(qos)
         type_hash_value = type_hash(type_name) if topic_type_hash is None else topic_type_hash
-        schema_key = f'{type_name}\0{encoding}\0{definition}'
+        # One schema per type, as rosbag2 registers them: the first topic of a type gives it
+        # its definition (a copied topic's, or the installed one), later topics share it.
         text = None
-        if schema_key not in self._schemas:
+        if type_name not in self._schemas:
             text = full_definition_text(type_name) if definition is None else definition
         metadata = {'offered_qos_profiles': dump_profiles(profiles)}
         if type_hash_value:
@@ -197,10 +199,10 @@ class BagWriter:
 
         def register() -> int:
             if text is not None:
-                self._schemas[schema_key] = self._writer.register_schema(
+                self._schemas[type_name] = self._writer.register_schema(
                     name=type_name, encoding=encoding, data=text.encode('utf-8'))
             return self._writer.register_channel(
-                topic=topic, message_encoding='cdr', schema_id=self._schemas[schema_key],
+                topic=topic, message_encoding='cdr', schema_id=self._schemas[type_name],
                 metadata=metadata)
 
         with signals_held():  # the channel and its entry in metadata.yaml, or neither

@@ -35,7 +35,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 DOMAIN_ID = 93  # demo: 91, its test: 92
 QOS_CHOICES = ('default', 'recommended')
-OUTPUTS = ('disparity', 'depth', 'points2')
+OUTPUTS = ('disparity', 'depth/image_rect', 'points2')
 IDLE_S = 30.0  # after the last frame: stop waiting once nothing has moved for this long
 
 
@@ -75,7 +75,7 @@ def node_arguments(ns: str, qos: str, max_disparity: int) -> list[str]:
             for topic in ('image_rect', 'camera_info'):
                 args += ['-p', f'qos_overrides.{ns}/{side}/{topic}.subscription.reliability:='
                                f'reliable']
-        for topic in ('disparity', 'depth', 'points2'):
+        for topic in OUTPUTS:
             args += ['-p', f'qos_overrides.{ns}/{topic}.publisher.depth:=2']
     return args
 
@@ -137,7 +137,7 @@ def run_case(case: Case, ns: str, max_disparity: int, settle_s: float) -> Case:
 
         listen = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
                             reliability=ReliabilityPolicy.RELIABLE)
-        for key, cls in (('disparity', DisparityImage), ('depth', Image),
+        for key, cls in (('disparity', DisparityImage), ('depth/image_rect', Image),
                          ('points2', PointCloud2)):
             node.create_subscription(cls, key, lambda m, k=key: on_output(k, m), listen)
         name = f'{ns}/stereo_node: stereo'

@@ -18,12 +18,13 @@ import torch
 import torch.nn.functional as F
 
 from orstereo_ros.engine import BACKENDS
+from orstereo_ros.engine.confidence import ConfidenceScales
 from orstereo_ros.engine.result import StereoResult, check_pair, to_rgb_float
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.engine.tiling import InputPadder, TilePlan
 from orstereo_ros.errors import CheckpointError, ConfigError
 from orstereo_ros.model.checkpoint import load_checkpoint
-from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
+from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo, ORStereoOutput
 from orstereo_ros.model.warp import resize_disparity, warp_by_disparity
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / 'weights'
@@ -33,7 +34,7 @@ INITIALIZERS = ('network', 'sgbm')
 
 
 def default_weights_path() -> Path:
-    """The shipped weights (inside the package, also installed to share/orstereo_ros)."""
+    """The shipped weights: orstereo_ros/weights/ inside the installed package (only there)."""
     return WEIGHTS_DIR / DEFAULT_WEIGHTS
 
 
@@ -129,11 +130,28 @@ class StereoEngine:
         t0 = time.perf_counter()
         lt = torch.from_numpy(np.ascontiguousarray(to_rgb_float(left).transpose(2, 0, 1)))
         rt = torch.from_numpy(np.ascontiguousarray(to_rgb_float(right).transpose(2, 0, 1)))
-        disp, occ, timings = self.infer_torch(lt[None].to(self.device), rt[None].to(self.device))
+        lt, rt = lt[None].to(self.device), rt[None].to(self.device)
+        disp, occ, update, timings = self._infer_parts(lt, rt)
+        conf = self._confidence(lt, rt, disp, occ, update)
         out_d = disp[0, 0].float().cpu().numpy()
         out_o = occ[0, 0].float().cpu().numpy()
+        out_c = conf[0, 0].float().cpu().numpy()
         timings['total'] = time.perf_counter() - t0
-        return StereoResult(disparity=out_d, occlusion=out_o, timings=timings)
+        return StereoResult(disparity=out_d, occlusion=out_o, timings=timings, confidence=out_c)
+
+    @torch.inference_mode()
+    def _confidence(self, left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor,
+                    occ: torch.Tensor, update: torch.Tensor) -> torch.Tensor:
+        """(1,1,H,W) confidence in [0, 1] (engine.confidence): (1 - occlusion probability)
+        x exp(-|last RRU update| / s_u) x exp(-photometric residual / s_p), 0 where the
+        match falls outside the right image. The residual is the 5x5 mean of
+        |left - right warped by the final disparity| (channel mean)."""
+        warped, in_view = warp_by_disparity(right, disp)
+        residual = F.avg_pool2d((left - warped).abs().mean(dim=1, keepdim=True), 5, stride=1,
+                                padding=2, count_include_pad=False)
+        conf = (1.0 - occ.clamp(0.0, 1.0)) * torch.exp(-update.abs() / ConfidenceScales.update_px)
+        conf = conf * torch.exp(-residual / ConfidenceScales.photometric)
+        return (conf * in_view.float()).clamp(0.0, 1.0)
 
     # torch API ------------------------------------------------------------------------------
     def _sync(self) -> None:
@@ -149,6 +167,13 @@ class StereoEngine:
     def infer_torch(self, left: torch.Tensor, right: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
         """(1,3,H,W) float [0,1] on self.device -> disparity, occlusion prob (1,1,H,W), timings."""
+        disp, occ, _, timings = self._infer_parts(left, right)
+        return disp, occ, timings
+
+    @torch.inference_mode()
+    def _infer_parts(self, left: torch.Tensor, right: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
+        """infer_torch, plus the size of the last RRU update (1,1,H,W), full-res px."""
         cfg = self.config
         h, w = left.shape[-2:]
         timings: dict[str, float] = {}
@@ -161,26 +186,27 @@ class StereoEngine:
                                     antialias=True, align_corners=False)
         else:
             small_l, small_r = left, right
-        d1, o1 = self._phase1(small_l, small_r, max_disparity=cfg.max_disparity
-                              * small_l.shape[-1] / w, timings=timings)
+        d1, o1, u1 = self._phase1(small_l, small_r, max_disparity=cfg.max_disparity
+                                  * small_l.shape[-1] / w, timings=timings)
         self._sync()
         timings['phase1'] = time.perf_counter() - t
         if small_l.shape[-1] == w:
-            return d1, o1, timings
+            return d1, o1, u1, timings
         t = time.perf_counter()
         d_up = resize_disparity(d1, (h, w))
         o_up = F.interpolate(o1, size=(h, w), mode='bilinear', align_corners=False)
         if not cfg.two_phase:
+            u_up = resize_disparity(u1, (h, w))
             self._sync()
             timings['upsample'] = time.perf_counter() - t
-            return d_up, o_up, timings
-        disp, occ = self._refine_tiled(left, right, d_up, o_up, cfg.phase2_iterations)
+            return d_up, o_up, u_up, timings
+        disp, occ, update = self._refine_tiled(left, right, d_up, o_up, cfg.phase2_iterations)
         self._sync()
         timings['phase2'] = time.perf_counter() - t
-        return disp, occ, timings
+        return disp, occ, update, timings
 
     def _phase1(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float,
-                timings: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor]:
+                timings: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg = self.config
         if cfg.initializer == 'sgbm':
             t = time.perf_counter()
@@ -190,13 +216,15 @@ class StereoEngine:
         padder = InputPadder(*left.shape[-2:], multiple=SIZE_MULTIPLE)
         with self._autocast():
             out = self.model(padder.pad(left), padder.pad(right), iters=cfg.phase1_iterations)
-        return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float())
+        return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float(),
+                padder.unpad(_last_update(out, out.disparity.shape[-2:])))
 
     def _sgbm_init(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float
                    ) -> tuple[torch.Tensor, torch.Tensor]:
         num = int(np.ceil(max(max_disparity, 16) / 16.0)) * 16
         if self._sgbm is None or self._sgbm.config.max_disparity != num:
-            self._sgbm = SgbmBackend(SgbmConfig(max_disparity=num))
+            # no strict-uniqueness pass: only SGBM's disparity and occlusion are used here
+            self._sgbm = SgbmBackend(SgbmConfig(max_disparity=num, strict_uniqueness_ratio=0))
         to_np = [(x[0].permute(1, 2, 0).float().cpu().numpy() * 255 + 0.5).astype(np.uint8)
                  for x in (left, right)]
         res = self._sgbm.infer(*to_np)
@@ -205,8 +233,10 @@ class StereoEngine:
         return d, o
 
     def _refine_tiled(self, left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
-                      o_init: torch.Tensor, iters: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Warp right by d_init, then per-patch RRU + NLR from zero residual, blended."""
+                      o_init: torch.Tensor, iters: int
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Warp right by d_init, then per-patch RRU + NLR from zero residual, blended.
+        Returns disparity, occlusion probability and the last RRU update (full-res px)."""
         cfg = self.config
         h, w = left.shape[-2:]
         warped, _ = warp_by_disparity(right, d_init)
@@ -216,10 +246,12 @@ class StereoEngine:
             with self._autocast():
                 out = self.model.refine(padder.pad(left), padder.pad(warped),
                                         padder.pad(d_init), padder.pad(o_init), iters=iters)
-            return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float())
+            return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float(),
+                    padder.unpad(_last_update(out, out.disparity.shape[-2:])))
         plan = TilePlan(h, w, cfg.patch_size, cfg.patch_overlap)
         blend_d = plan.blender(1, self.device)
         blend_o = plan.blender(1, self.device)
+        blend_u = plan.blender(1, self.device)
         n = len(plan)
         for start in range(0, n, cfg.patch_batch):
             idx = list(range(start, min(n, start + cfg.patch_batch)))
@@ -229,7 +261,18 @@ class StereoEngine:
                                         iters=iters)
             blend_d.add(out.disparity.float(), idx)
             blend_o.add(out.occlusion_prob.float(), idx)
-        return blend_d.result(), blend_o.result()
+            blend_u.add(_last_update(out, out.disparity.shape[-2:]), idx)
+        return blend_d.result(), blend_o.result(), blend_u.result()
+
+
+def _last_update(out: ORStereoOutput, size: tuple[int, int]) -> torch.Tensor:
+    """|disparity change of the last RRU iteration|, level-1 -> level-0 px, at `size`
+    (zeros after a single iteration: there is no previous one to compare with)."""
+    its = out.d1_iterations
+    if len(its) < 2:
+        return torch.zeros_like(out.disparity, dtype=torch.float32)
+    step = (its[-1] - its[-2]).float().abs()
+    return F.interpolate(step, size=size, mode='bilinear', align_corners=False) * 2.0
 
 
 def _orstereo_factory(two_phase: bool, name: str):

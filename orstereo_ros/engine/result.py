@@ -20,11 +20,15 @@ class StereoResult:
         occlusion: (H, W) float32 probability in [0, 1] that the left pixel is
             occluded (or out of view) in the right image.
         timings: seconds per stage, e.g. {'phase1': .., 'phase2': .., 'total': ..}.
+        confidence: (H, W) float32 in [0, 1], higher = the disparity is more likely right
+            (engine.confidence); None from a backend that computes none (then
+            confidence.confidence_of uses 1 - occlusion).
     """
 
     disparity: np.ndarray
     occlusion: np.ndarray
     timings: dict[str, float] = field(default_factory=dict)
+    confidence: np.ndarray | None = None
 
 
 class StereoBackend(Protocol):

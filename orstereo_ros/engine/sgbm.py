@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from orstereo_ros.engine.confidence import combine, lr_factor
 from orstereo_ros.engine.result import StereoResult, check_pair, to_gray_u8
 from orstereo_ros.errors import ConfigError
 
@@ -22,6 +23,10 @@ class SgbmConfig:
     speckle_window: int = 100
     speckle_range: int = 2
     lr_tolerance: float = 1.0  # px; left-right check threshold for occlusion
+    # Confidence: a second left match at this stricter uniqueness ratio (e.g. 30) grades
+    # uniqueness; it costs a third SGBM match (about 1.65x the time), so 0 (skip it: every
+    # left-right consistent match counts as unique) is the default.
+    strict_uniqueness_ratio: int = 0
 
     def __post_init__(self) -> None:
         if self.max_disparity < 1:
@@ -57,15 +62,16 @@ class SgbmBackend:
     def __init__(self, config: SgbmConfig | None = None) -> None:
         self.config = config or SgbmConfig()
 
-    def _matcher(self, width: int) -> cv2.StereoSGBM:
+    def _matcher(self, width: int, uniqueness_ratio: int | None = None) -> cv2.StereoSGBM:
         c = self.config
+        ratio = c.uniqueness_ratio if uniqueness_ratio is None else uniqueness_ratio
         num = int(np.ceil(c.max_disparity / 16.0)) * 16
         # OpenCV fails (a cv2.error) unless numDisparities < the (padded) image width.
         num = min(num, max(16, (2 * width - 1) // 16 * 16))
         return cv2.StereoSGBM_create(
             minDisparity=0, numDisparities=num, blockSize=c.block_size,
             P1=8 * c.block_size ** 2, P2=32 * c.block_size ** 2, disp12MaxDiff=-1,
-            uniquenessRatio=c.uniqueness_ratio, speckleWindowSize=c.speckle_window,
+            uniquenessRatio=ratio, speckleWindowSize=c.speckle_window,
             speckleRange=c.speckle_range, preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
 
     @staticmethod
@@ -80,7 +86,9 @@ class SgbmBackend:
         return matcher.compute(ap, bp)[:, pad:].astype(np.float32) / 16.0
 
     def infer(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
-        """See StereoBackend.infer. Occlusion is 1 where the left-right check fails."""
+        """See StereoBackend.infer. Occlusion is 1 where the left-right check fails; the
+        confidence combines the left-right difference and uniqueness (see
+        _confidence)."""
         check_pair(left, right)
         t0 = time.perf_counter()
         gl, gr = to_gray_u8(left), to_gray_u8(right)
@@ -102,7 +110,25 @@ class SgbmBackend:
         occluded = ~valid_l | (valid_l & ~in_view) | (valid_l & inconsistent)
         good = valid_l & in_view & ~inconsistent
         dense = fill_holes_rowwise(disp_l, good)
+        lr_diff = np.where(in_view & (dr_at >= 0), np.abs(dr_at - disp_l), np.float32(np.nan))
+        strict = None
+        if self.config.strict_uniqueness_ratio > 0:
+            strict_disp = self._match(
+                self._matcher(gl.shape[1], self.config.strict_uniqueness_ratio), gl, gr)
+            strict = (strict_disp >= 0) & (np.abs(strict_disp - disp_l) <= 0.5)
+        confidence = self._confidence(good, lr_diff, strict)
         t2 = time.perf_counter()
         return StereoResult(
             disparity=dense, occlusion=occluded.astype(np.float32),
-            timings={'match': t1 - t0, 'postprocess': t2 - t1, 'total': t2 - t0})
+            timings={'match': t1 - t0, 'postprocess': t2 - t1, 'total': t2 - t0},
+            confidence=confidence)
+
+    def _confidence(self, good: np.ndarray, lr_diff: np.ndarray, strict: np.ndarray | None
+                    ) -> np.ndarray:
+        """Confidence in [0, 1]: a left-right consistent match scores by its left-right
+        difference, x 0.6 unless it is also unique at `strict_uniqueness_ratio`; a filled
+        pixel (no consistent match) scores 0.05. (Texture was tried as a further factor: on
+        the real scenes it made the upper deciles worse, so it is left out.)"""
+        unique = np.float32(1.0) if strict is None else np.where(strict, 1.0, 0.6)
+        matched = combine(lr_factor(lr_diff, self.config.lr_tolerance), unique)
+        return np.where(good, matched, np.float32(0.05)).astype(np.float32)

@@ -1,7 +1,8 @@
-"""sensor_msgs/Image <-> numpy (no cv_bridge): row padding, byte order, bayer demosaicing.
+"""sensor_msgs/Image and CompressedImage <-> numpy (no cv_bridge): row padding, byte order,
+bayer demosaicing, jpeg / png (image_transport's `compressed` format strings).
 
-Decoding is duck-typed (`height`, `width`, `encoding`, `step`, `is_bigendian`, `data`), so
-rclpy messages and decoded bag messages (`data` as bytes) both work.
+Decoding is duck-typed (`height`, `width`, `encoding`, `step`, `is_bigendian`, `data`; or
+`format`, `data`), so rclpy messages and decoded bag messages (`data` as bytes) both work.
 """
 
 from __future__ import annotations
@@ -12,13 +13,15 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 from builtin_interfaces.msg import Time
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header
 
 from orstereo_ros.errors import InputError
 
-__all__ = ['ENCODINGS', 'STEREO_DTYPES', 'image_to_numpy', 'image_to_rgb', 'make_header',
-           'numpy_to_image', 'scale_float_pair', 'to_time']
+__all__ = ['COMPRESSED_FORMATS', 'ENCODINGS', 'STEREO_DTYPES', 'compressed_format',
+           'compressed_to_rgb', 'image_to_numpy', 'image_to_rgb', 'is_compressed', 'make_header',
+           'numpy_to_compressed', 'numpy_to_image', 'scale_float_pair', 'stereo_image_to_array',
+           'to_time']
 
 
 class Encoding(NamedTuple):
@@ -271,4 +274,102 @@ def numpy_to_image(array: np.ndarray, encoding: str, header: Header | None = Non
     msg.is_bigendian = 1 if is_bigendian else 0
     msg.step = step
     set_data(msg, data)
+    return msg
+
+
+# image_transport `compressed` codecs this module decodes (compressed_image_transport's two).
+COMPRESSED_FORMATS = ('jpeg', 'png')
+
+
+def is_compressed(msg: Any) -> bool:
+    """True for a sensor_msgs/CompressedImage (or a decoded bag message with `format`)."""
+    return hasattr(msg, 'format') and not hasattr(msg, 'encoding')
+
+
+def compressed_format(fmt: str) -> str:
+    """The codec ('jpeg' or 'png') of a CompressedImage `format` string.
+
+    Accepts what compressed_image_transport writes ('rgb8; jpeg compressed bgr8',
+    'mono16; png compressed mono16') and the older bare forms ('jpeg', 'jpg', 'png').
+
+    Raises:
+        InputError: any other codec (e.g. compressedDepth, tiff); the message starts with
+            'encoding:'.
+    """
+    text = str(fmt).lower()
+    codec = text.split(';', 1)[1] if ';' in text else text
+    codec = codec.strip().split(' ', 1)[0].strip()
+    codec = {'jpg': 'jpeg'}.get(codec, codec)
+    if codec not in COMPRESSED_FORMATS:
+        msg = (f'encoding: unsupported CompressedImage format {fmt!r}; expected jpeg or png '
+               f"(e.g. 'bgr8; jpeg compressed bgr8', 'png')")
+        raise InputError(msg)
+    return codec
+
+
+def compressed_to_rgb(msg: Any) -> np.ndarray:
+    """Decode a sensor_msgs/CompressedImage (jpeg or png) with cv2.imdecode for the engine.
+
+    Returns:
+        (H, W, 3) RGB for colour payloads (OpenCV decodes to BGR / BGRA; converted, alpha
+        dropped), (H, W) for grey ones; uint8, or uint16 for a 16-bit png.
+    Raises:
+        InputError: an unsupported format ('encoding: ...'), or a payload OpenCV cannot
+            decode ('data: ...', e.g. a corrupt or truncated file).
+    """
+    codec = compressed_format(msg.format)
+    buf = _data_buffer(msg.data)
+    arr = None
+    if buf.size:
+        try:
+            arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            arr = None
+    if arr is None or arr.ndim not in (2, 3) or arr.size == 0:
+        msg_ = f'data: {buf.size} bytes are not a decodable {codec} image ({msg.format!r})'
+        raise InputError(msg_)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        return arr[:, :, 0]
+    if arr.ndim == 3:
+        code = cv2.COLOR_BGRA2RGB if arr.shape[2] == 4 else cv2.COLOR_BGR2RGB
+        return cv2.cvtColor(arr, code)
+    return arr
+
+
+def stereo_image_to_array(msg: Any) -> np.ndarray:
+    """An Image (image_to_rgb) or a CompressedImage (compressed_to_rgb) for the engine."""
+    return compressed_to_rgb(msg) if is_compressed(msg) else image_to_rgb(msg)
+
+
+def numpy_to_compressed(array: np.ndarray, codec: str, header: Header | None = None,
+                        frame_id: str | None = None, stamp: Any = None, *,
+                        quality: int = 95) -> CompressedImage:
+    """Encode an RGB (H, W, 3) or grey (H, W) uint8 / uint16 array as compressed_image_transport
+    does: colour as bgr8, format '<rgb8|mono8|...>; <codec> compressed <bgr8|mono8|...>'.
+
+    Args:
+        codec: 'jpeg' or 'png'. quality: jpeg quality (0..100).
+    Raises:
+        InputError: another codec, or an array OpenCV cannot encode with it.
+    """
+    codec = compressed_format(codec)
+    arr = np.ascontiguousarray(array)
+    colour = arr.ndim == 3
+    bits = '16' if arr.dtype == np.uint16 else '8'
+    source = ('rgb' + bits) if colour else ('mono' + bits)
+    target = ('bgr' + bits) if colour else source
+    pixels = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR) if colour else arr
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)] if codec == 'jpeg' else []
+    try:
+        ok, data = cv2.imencode('.jpg' if codec == 'jpeg' else '.png', pixels, params)
+    except cv2.error as err:
+        raise InputError(f'array: cannot encode {arr.shape} {arr.dtype} as {codec}') from err
+    if not ok:
+        raise InputError(f'array: cannot encode {arr.shape} {arr.dtype} as {codec}')
+    msg = CompressedImage()
+    msg.header = make_header(header, frame_id, stamp)
+    msg.format = f'{source}; {codec} compressed {target}'
+    buf, view = allocate_bytes(int(data.size))
+    view[:] = data.reshape(-1)
+    set_data(msg, buf)
     return msg

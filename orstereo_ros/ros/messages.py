@@ -30,8 +30,9 @@ from orstereo_ros.ros.image_codec import (
     set_data,
 )
 
-__all__ = ['DELTA_D', 'camera_info_pair_from_calib', 'disparity_image_to_numpy',
-           'make_depth_image', 'make_disparity_image', 'make_point_cloud', 'valid_window']
+__all__ = ['DELTA_D', 'camera_info_pair_from_calib', 'camera_info_with_header',
+           'disparity_image_to_numpy', 'make_depth_image', 'make_disparity_image',
+           'make_point_cloud', 'valid_window']
 
 DELTA_D = 1.0 / 16.0  # stereo_image_proc's delta_d (OpenCV's fixed-point step)
 
@@ -119,6 +120,23 @@ def make_depth_image(depth: np.ndarray, header: Header) -> Image:
     if arr.ndim != 2 or arr.dtype.kind != 'f':
         raise InputError(f'depth: expected (H, W) float, got {arr.shape} {arr.dtype}')
     return numpy_to_image(arr.astype(np.float32, copy=False), '32FC1', header=header)
+
+
+def camera_info_with_header(info: Any, header: Header) -> CameraInfo:
+    """A copy of a CameraInfo with `header` (REP 118: depth/camera_info carries the depth
+    image's header; the calibration is the left camera's)."""
+    out = CameraInfo()
+    out.header = _copy_header(header)
+    out.height, out.width = int(info.height), int(info.width)
+    out.distortion_model = str(info.distortion_model)
+    out.d = [float(v) for v in info.d]
+    out.k, out.r, out.p = (np.asarray(getattr(info, name), dtype=np.float64)
+                           for name in ('k', 'r', 'p'))
+    out.binning_x, out.binning_y = int(info.binning_x), int(info.binning_y)
+    out.roi = RegionOfInterest(x_offset=int(info.roi.x_offset), y_offset=int(info.roi.y_offset),
+                               height=int(info.roi.height), width=int(info.roi.width),
+                               do_rectify=bool(info.roi.do_rectify))
+    return out
 
 
 def make_point_cloud(disparity: np.ndarray, geometry: StereoGeometry, header: Header, *,

@@ -9,10 +9,11 @@ model drops old sets (counted) instead of building a backlog.
 from __future__ import annotations
 
 import collections
+import gc
 import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -29,13 +30,15 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
     qos_profile_sensor_data,
+    qos_profile_system_default,
 )
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header
 from stereo_msgs.msg import DisparityImage
 
 from orstereo_ros.engine import create_backend
+from orstereo_ros.engine.confidence import confidence_of
 from orstereo_ros.engine.result import StereoBackend, StereoResult
 from orstereo_ros.engine.sgbm import SgbmBackend
 from orstereo_ros.errors import InputError, OrstereoError
@@ -44,28 +47,55 @@ from orstereo_ros.ros import params as P
 from orstereo_ros.ros.diagnostics import NodeStats, make_status
 from orstereo_ros.ros.image_codec import (
     image_to_rgb,
+    is_compressed,
     make_header,
     numpy_to_image,
     scale_float_pair,
+    stereo_image_to_array,
 )
-from orstereo_ros.ros.messages import make_depth_image, make_disparity_image, make_point_cloud
+from orstereo_ros.ros.messages import (
+    camera_info_with_header,
+    make_depth_image,
+    make_disparity_image,
+    make_point_cloud,
+)
 from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer, TimeJump, stamp_ns
-from orstereo_ros.ros.worker import InferenceWorker, infer_with_oom_retry, oom_error_types
+from orstereo_ros.ros.worker import (
+    InferenceWorker,
+    free_cuda_cache,
+    infer_with_oom_retry,
+    oom_error_types,
+)
+from orstereo_ros.visualize import colorize_disparity
 
 __all__ = ['OUTPUTS', 'BadInput', 'StereoNode']
 
 # output name -> (topic, message type); all relative, so namespaces and remaps apply.
 OUTPUTS: dict[str, tuple[str, type]] = {
     'disparity': ('disparity', DisparityImage),
-    'depth': ('depth', Image),
+    'depth': ('depth/image_rect', Image),  # REP 118, with depth/camera_info as its sibling
     'depth_info': ('depth/camera_info', CameraInfo),
     'occlusion': ('occlusion', Image),
     'occlusion_probability': ('occlusion_probability', Image),
     'points2': ('points2', PointCloud2),
+    'confidence': ('confidence', Image),
+    'disparity_color': ('disparity/image_color', Image),
 }
 INPUTS = (('left_image', 'left/image_rect', Image), ('right_image', 'right/image_rect', Image),
           ('left_info', 'left/camera_info', CameraInfo),
           ('right_info', 'right/camera_info', CameraInfo))
+# The point cloud's colour, as stereo_image_proc's point_cloud_node (used when published).
+COLOUR_INPUT = 'left/image_rect_color'
+
+
+def input_topics(transport: str) -> tuple[tuple[str, str, type], ...]:
+    """INPUTS for an image_transport: 'compressed' takes CompressedImage on
+    '<side>/image_rect/compressed' (image_transport's naming); camera_info stays."""
+    if transport != 'compressed':
+        return INPUTS
+    return tuple((stream, f'{topic}/compressed', CompressedImage)
+                 if msg_type is Image else (stream, topic, msg_type)
+                 for stream, topic, msg_type in INPUTS)
 WARN_PERIOD_S = 5.0  # throttle: one warning per reason per period (with the count since)
 DIAGNOSTICS_PERIOD_S = 1.0
 CAMERA_INFO_WAIT_S = 0.2  # cache_camera_info: longest wait for a camera_info still in flight
@@ -106,7 +136,13 @@ class StereoNode(Node):
         backend: a ready StereoBackend to use instead of building one from the `backend`
             parameter (tests; its configuration is kept until a live parameter changes it).
         **kwargs: passed to rclpy.node.Node (namespace, context, parameter_overrides, ...).
+
+    A subclass with MANAGED = True (ros.lifecycle.StereoLifecycleNode) starts with no backend
+    and nothing running: load_backend / start_processing / stop_processing / unload_backend
+    are its lifecycle transitions; this class runs them all in the constructor.
     """
+
+    MANAGED = False
 
     def __init__(self, node_name: str = 'stereo_node', *,
                  backend: StereoBackend | None = None, **kwargs: Any) -> None:
@@ -119,7 +155,10 @@ class StereoNode(Node):
         self.warnings_logged: collections.Counter[str] = collections.Counter()
         self._pending_engine: dict[str, Any] = {}
         self.fallback_reason = ''
-        self.backend = backend if backend is not None else self._build_backend()
+        self._injected_backend = backend
+        self.backend: StereoBackend | None = None
+        if not self.MANAGED:
+            self.load_backend()
         self.sync = StereoSynchronizer(
             queue_size=self._values['queue_size'],
             approximate=self._values['approximate_sync'],
@@ -142,28 +181,73 @@ class StereoNode(Node):
         self._arrivals: collections.OrderedDict[tuple[str, int], float] = \
             collections.OrderedDict()
         self._cloud_published = 0.0
+        self._transport = str(self._values['image_transport'])
+        # Colour images for the cloud from COLOUR_INPUT, by stamp (the newest last).
+        self._colours: collections.OrderedDict[int, Any] = collections.OrderedDict()
+        self._colour_sub: Any = None
 
         self.pubs = {}
         for key, (topic, msg_type) in OUTPUTS.items():
+            qos, overriding = self._qos(publisher_qos)
             self.pubs[key] = self.create_publisher(
-                msg_type, topic, publisher_qos(), event_callbacks=self._matched_callbacks(),
-                qos_overriding_options=QoSOverridingOptions.with_default_policies())
+                msg_type, topic, qos, event_callbacks=self._matched_callbacks(),
+                qos_overriding_options=overriding)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._subs: list[Any] = []
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
 
         self.worker = InferenceWorker(self.sync, self._process, self._on_worker_error)
+        self._active = False
+        self._diag_timer: Any = None
+        if not self.MANAGED:
+            self.start_processing()
+
+    # -- set-up -----------------------------------------------------------------------------
+
+    def load_backend(self) -> None:
+        """Build the backend from the parameters (or take the injected one); a learned
+        backend that cannot be built falls back to sgbm."""
+        with self._lock:
+            self._pending_engine = {}
+        self.fallback_reason = ''
+        self.backend = self._injected_backend if self._injected_backend is not None \
+            else self._build_backend()
+
+    def unload_backend(self) -> None:
+        """Drop the backend (the model, and the CUDA cache when torch runs on CUDA)."""
+        self.backend = None
+        gc.collect()
+        free_cuda_cache()
+
+    def start_processing(self) -> None:
+        """Start the worker, the (lazy) input subscriptions and the diagnostics timer."""
+        if self._active:
+            return
+        self.sync.reset()
+        self.sync.reopen()
+        if self.worker.alive or self.worker.started:
+            self.worker = InferenceWorker(self.sync, self._process, self._on_worker_error)
+        self._active = True
         self.worker.start()
         self._update_subscriptions()
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer)
         self.get_logger().info(
-            f'stereo_node ready: backend {self.backend_name} on {self.device}, '
+            f'{self.get_name()} ready: backend {self.backend_name} on {self.device}, '
             f'{"always processing" if self._values["always_process"] else "lazy"}, '
             f'{"approximate" if self.sync.approximate else "exact"} sync, camera_info '
             f'{"cached" if self._cache_info else "synchronized"}')
 
-    # -- set-up -----------------------------------------------------------------------------
+    def stop_processing(self, timeout: float = FINISH_TIMEOUT_S) -> bool:
+        """Destroy the input subscriptions, finish the set in flight and stop the worker and
+        the diagnostics timer (the backend stays loaded). True if the worker ended."""
+        self._active = False
+        self._update_subscriptions()
+        stopped = self.worker.stop(timeout)
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        return stopped
 
     def _build_backend(self) -> StereoBackend:
         v = self._values
@@ -172,19 +256,23 @@ class StereoNode(Node):
                        precision=v['precision'], phase1_width=v['phase1_width'],
                        patch_size=v['patch_size'], patch_overlap=v['patch_overlap'],
                        rru_iterations=P.iterations(v['rru_iterations']),
-                       patch_batch=v['patch_batch'], max_disparity=v['max_disparity'],
-                       initializer=v['initializer'])
+                       patch_batch=v['patch_batch'],
+                       max_disparity=P.disparity_window(v)[1], initializer=v['initializer'])
         try:
             return create_backend(name, **options)
-        except (OrstereoError, OSError, RuntimeError, ValueError) as err:
+        except Exception as err:  # noqa: BLE001  (any backend that fails to build falls back)
             if name == 'sgbm':
                 raise
-            self.fallback_reason = f'{name} unavailable ({err}); using sgbm'
-            self.get_logger().error(f'backend {self.fallback_reason}')
-            return create_backend('sgbm', max_disparity=v['max_disparity'])
+            why = str(err) if isinstance(err, (OrstereoError, OSError, RuntimeError,
+                                               ValueError)) else f'{type(err).__name__}: {err}'
+            self.fallback_reason = f'{name} unavailable ({why}); using sgbm'
+            self.get_logger().warning(f'backend {self.fallback_reason}')
+            return create_backend('sgbm', max_disparity=P.disparity_window(v)[1])
 
     @property
     def backend_name(self) -> str:
+        if self.backend is None:
+            return 'none (not configured)'
         return str(getattr(self.backend, 'name', type(self.backend).__name__))
 
     @property
@@ -201,9 +289,12 @@ class StereoNode(Node):
             always = self._values['always_process']
             prob = self._values['publish_occlusion_probability']
             cloud = self._values['publish_point_cloud']
+            colour = self._values['publish_disparity_color']
         out = set()
         for key, pub in self.pubs.items():
             if key == 'occlusion_probability' and not prob:
+                continue
+            if key == 'disparity_color' and not colour:
                 continue
             if key == 'points2' and not cloud:
                 continue
@@ -212,20 +303,85 @@ class StereoNode(Node):
         return out
 
     def _update_subscriptions(self) -> None:
-        """Lazy subscribe: inputs exist only while an output is wanted."""
-        want = bool(self.wanted_outputs())
+        """Lazy subscribe: inputs exist only while an output is wanted (and, for a managed
+        node, while it is active)."""
+        want = self._active and bool(self.wanted_outputs())
         with self._lock:
             if want and not self._subs:
                 self.sync.reset()
-                for stream, topic, msg_type in INPUTS:
+                for stream, topic, msg_type in input_topics(self._transport):
+                    qos, overriding = self._qos(subscription_qos)
                     self._subs.append(self.create_subscription(
                         msg_type, topic, lambda msg, s=stream: self._on_input(s, msg),
-                        subscription_qos(),
-                        qos_overriding_options=QoSOverridingOptions.with_default_policies()))
+                        qos, qos_overriding_options=overriding))
+                colour_topic, colour_type = COLOUR_INPUT, Image
+                if self._transport == 'compressed':
+                    colour_topic, colour_type = f'{COLOUR_INPUT}/compressed', CompressedImage
+                qos, overriding = self._qos(subscription_qos)
+                self._colour_sub = self.create_subscription(
+                    colour_type, colour_topic, self._on_colour, qos,
+                    qos_overriding_options=overriding)
+                self._subs.append(self._colour_sub)
             elif not want and self._subs:
                 for sub in self._subs:
                     self.destroy_subscription(sub)
                 self._subs = []
+                self._colour_sub = None
+                self._colours.clear()
+
+    def _qos(self, default: Callable[[], QoSProfile]
+             ) -> tuple[QoSProfile, QoSOverridingOptions | None]:
+        """(profile, overriding options) of an input or output: `default()` with qos_overrides,
+        or the system default QoS without them (use_system_default_qos)."""
+        if self._values['use_system_default_qos']:
+            return qos_profile_system_default, None
+        return default(), QoSOverridingOptions.with_default_policies()
+
+    def _on_colour(self, msg: Any) -> None:
+        """Cache a left colour image for the cloud (executor thread)."""
+        try:
+            stamp = stamp_ns(msg)
+        except InputError as err:
+            self._count_bad('stamp', str(err))
+            return
+        with self._lock:
+            self._colours.pop(stamp, None)
+            self._colours[stamp] = msg
+            while len(self._colours) > 16:
+                self._colours.popitem(last=False)
+            self._info_arrived.notify_all()
+
+    def _colour_for(self, found: StereoSet, left: np.ndarray) -> np.ndarray:
+        """The cloud's colour: the left/image_rect_color image of the set's stamp while that
+        topic has a publisher (waiting up to CAMERA_INFO_WAIT_S for it), else the left image."""
+        with self._lock:
+            sub = self._colour_sub
+        if sub is None or self.count_publishers(sub.topic_name) == 0:
+            return left
+        deadline = time.monotonic() + CAMERA_INFO_WAIT_S
+        with self._lock:
+            while found.stamp_ns not in self._colours:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._info_arrived.wait(remaining)
+            msg = self._colours.get(found.stamp_ns)
+        if msg is None:
+            self._warn('colour_missing', f'no {COLOUR_INPUT} image with the stamp of the set '
+                       f'({found.stamp_ns} ns): cloud coloured from the left image')
+            return left
+        try:
+            colour = stereo_image_to_array(msg)
+        except InputError as err:
+            self._warn('colour_bad', f'{COLOUR_INPUT}: {err}; cloud coloured from the left '
+                       f'image')
+            return left
+        if colour.shape[:2] != left.shape[:2]:
+            self._warn('colour_bad', f'{COLOUR_INPUT}: {colour.shape[1]}x{colour.shape[0]} '
+                       f'does not fit the {left.shape[1]}x{left.shape[0]} pair; cloud '
+                       f'coloured from the left image')
+            return left
+        return colour
 
     @property
     def subscribed(self) -> bool:
@@ -246,6 +402,8 @@ class StereoNode(Node):
                 current[param.name] = P.plain_value(param.value)
                 if param.name in P.ENGINE_PARAMS:
                     engine[param.name] = current[param.name]
+                if param.name in P.DISPARITY_PARAMS:  # the backend searches up to the window
+                    engine['max_disparity'] = P.disparity_window(current)[1]
             reason = self._check_engine(P.engine_changes(engine))
         if reason is not None:
             return SetParametersResult(successful=False, reason=reason)
@@ -270,8 +428,10 @@ class StereoNode(Node):
                 self._values[param.name] = P.plain_value(param.value)
                 if param.name in P.ENGINE_PARAMS:
                     self._pending_engine.update(P.engine_changes({param.name: param.value}))
+                if param.name in P.DISPARITY_PARAMS:
+                    self._pending_engine['max_disparity'] = P.disparity_window(self._values)[1]
                 if param.name in ('always_process', 'publish_point_cloud',
-                                  'publish_occlusion_probability'):
+                                  'publish_occlusion_probability', 'publish_disparity_color'):
                     resubscribe = True
         if resubscribe:
             self._update_subscriptions()
@@ -361,7 +521,7 @@ class StereoNode(Node):
             if self._closed:
                 self.stats.inc('abandoned_at_shutdown')
                 return
-            wanted = self.wanted_outputs()
+            wanted = self.wanted_outputs() if self.backend is not None else set()
         if not wanted:
             self.stats.inc('no_subscriber')
             return
@@ -386,14 +546,22 @@ class StereoNode(Node):
         disparity, occlusion = self._checked_result(result, left.shape[:2])
         if disparity is None:
             return
+        low, high = P.disparity_window(v)
+        if low > 0:  # below min_disparity is invalid (DisparityImage.msg): 0, NaN depth / cloud
+            with np.errstate(invalid='ignore'):
+                disparity = np.where(disparity >= low, disparity, np.float32(np.nan))
+        confidence = self._checked_confidence(result, left.shape[:2])
         header = make_header(found.left_image.header, frame_id=self._frame_id(found))
         occluded = occlusion > v['occlusion_threshold']
+        # The cloud's colour (may wait briefly for left/image_rect_color; outside _ros_lock).
+        colour = self._colour_for(found, left) if 'points2' in wanted and v['use_color'] \
+            else None
         with self._ros_lock:
             if self._closed:  # a fast shutdown went on without this set
                 self.stats.inc('abandoned_at_shutdown')
                 return
             self._publish(wanted, v, found, left, geometry, header, disparity, occlusion,
-                          occluded)
+                          occluded, confidence=confidence, colour=colour)
             now_ns = self.get_clock().now().nanoseconds
         with self._lock:
             arrivals = [self._arrivals.pop((side, found.stamp_ns if side == 'left' else
@@ -404,8 +572,34 @@ class StereoNode(Node):
         age = (now_ns - found.stamp_ns) * 1e-9
         self.stats.frame_done(result.timings, latency, age)
 
+    def _decode_compressed(self, found: StereoSet) -> tuple[np.ndarray, np.ndarray]:
+        """image_transport compressed: decode both (a corrupt payload is `decode`), then check
+        that they agree as _decode does for raw images."""
+        images = []
+        for side, msg in (('left', found.left_image), ('right', found.right_image)):
+            try:
+                images.append(stereo_image_to_array(msg))
+            except InputError as err:
+                reason = 'encoding' if str(err).startswith('encoding') else 'decode'
+                raise BadInput(reason, f'{side} image: {err}') from err
+        left, right = images
+        if left.dtype != right.dtype or left.ndim != right.ndim:
+            raise BadInput('encoding_mismatch', f'left and right images decode differently: '
+                           f'left {left.dtype} x{left.shape[2:] or 1}, right {right.dtype} '
+                           f'x{right.shape[2:] or 1} ({found.left_image.format!r}, '
+                           f'{found.right_image.format!r})')
+        if left.shape[:2] != right.shape[:2]:
+            raise BadInput('size_mismatch', f'left and right images differ in size: left '
+                           f'{left.shape[1]}x{left.shape[0]}, right {right.shape[1]}x'
+                           f'{right.shape[0]}')
+        if min(left.shape[:2]) < 2:
+            raise BadInput('size_mismatch', f'image too small: {left.shape[1]}x{left.shape[0]}')
+        return left, right
+
     def _decode(self, found: StereoSet) -> tuple[np.ndarray, np.ndarray]:
         li, ri = found.left_image, found.right_image
+        if is_compressed(li) or is_compressed(ri):
+            return self._decode_compressed(found)
         if li.encoding != ri.encoding:
             raise BadInput('encoding_mismatch', f'left and right encodings differ: left '
                            f'{li.encoding!r}, right {ri.encoding!r}')
@@ -475,6 +669,16 @@ class StereoNode(Node):
         occ = np.nan_to_num(occ, nan=1.0, posinf=1.0, neginf=0.0)
         return disp, occ
 
+    def _checked_confidence(self, result: StereoResult, shape: tuple[int, int]) -> np.ndarray:
+        """The result's confidence in [0, 1] (1 - occlusion when the backend gives none or
+        one of the wrong shape)."""
+        conf = confidence_of(result)
+        if conf.shape != shape:
+            self._count_engine('bad_confidence_shape', f'engine returned confidence '
+                               f'{conf.shape} for a {shape} pair; using 1 - occlusion')
+            conf = confidence_of(replace(result, confidence=None))
+        return conf
+
     def _frame_id(self, found: StereoSet) -> str:
         info = found.left_info
         frame = info.header.frame_id if info is not None else ''
@@ -482,10 +686,23 @@ class StereoNode(Node):
 
     def _publish(self, wanted: set[str], v: Mapping[str, Any], found: StereoSet,
                  left: np.ndarray, geometry: StereoGeometry | None, header: Header,
-                 disparity: np.ndarray, occlusion: np.ndarray, occluded: np.ndarray) -> None:
+                 disparity: np.ndarray, occlusion: np.ndarray, occluded: np.ndarray, *,
+                 confidence: np.ndarray, colour: np.ndarray | None = None) -> None:
         if 'disparity' in wanted:
             self.pubs['disparity'].publish(
-                self._disparity_msg(disparity, geometry, header, v['max_disparity']))
+                self._disparity_msg(disparity, geometry, header, *P.disparity_window(v)))
+        if 'disparity_color' in wanted:
+            low, high = P.disparity_window(v)
+            with np.errstate(invalid='ignore'):  # invalid (NaN, d <= 0): black
+                shown = np.where(disparity > 0, disparity, np.float32(np.nan))
+            rgb = colorize_disparity(shown, float(low), float(high))
+            self.pubs['disparity_color'].publish(
+                numpy_to_image(np.ascontiguousarray(rgb[:, :, ::-1]), 'bgr8', header=header))
+        if 'confidence' in wanted:
+            self.pubs['confidence'].publish(numpy_to_image(confidence, '32FC1', header=header))
+        if v['min_confidence'] > 0:  # dropped from depth and cloud (NaN), not from disparity
+            disparity = np.where(confidence >= v['min_confidence'], disparity,
+                                 np.float32(np.nan))
         if 'occlusion' in wanted:
             mask = np.where(occluded, np.uint8(255), np.uint8(0))
             self.pubs['occlusion'].publish(numpy_to_image(mask, 'mono8', header=header))
@@ -501,7 +718,7 @@ class StereoNode(Node):
             self.pubs['depth_info'].publish(_info_with_header(found.left_info, header))
         if 'points2' in wanted:
             mask = ~occluded if v['point_cloud_drop_occluded'] else None
-            colour = left if v['use_color'] else None
+            colour = (left if colour is None else colour) if v['use_color'] else None
             max_depth = v['max_depth'] if v['max_depth'] > 0 else math.inf
             cloud = make_point_cloud(
                 disparity, geometry, header, colour=colour,
@@ -512,15 +729,18 @@ class StereoNode(Node):
 
     @staticmethod
     def _disparity_msg(disparity: np.ndarray, geometry: StereoGeometry | None,
-                       header: Header, max_disparity: float) -> DisparityImage:
+                       header: Header, min_disparity: float, max_disparity: float
+                       ) -> DisparityImage:
         if geometry is not None:
-            return make_disparity_image(disparity, geometry, header, min_disparity=0.0,
+            return make_disparity_image(disparity, geometry, header,
+                                        min_disparity=float(min_disparity),
                                         max_disparity=float(max_disparity))
         # No calibration: offset 0, f = t = 0 (unknown), values are raw disparities.
         h, w = disparity.shape
         unknown = StereoGeometry(fx=1.0, fy=1.0, cx=0.0, cy=0.0, cx_right=0.0, baseline=1.0,
                                  width=w, height=h)
-        msg = make_disparity_image(disparity, unknown, header, min_disparity=0.0,
+        msg = make_disparity_image(disparity, unknown, header,
+                                   min_disparity=float(min_disparity),
                                    max_disparity=float(max_disparity))
         msg.f = 0.0
         msg.t = 0.0
@@ -709,11 +929,4 @@ class StereoNode(Node):
 
 
 def _info_with_header(info: CameraInfo, header: Header) -> CameraInfo:
-    out = CameraInfo()
-    out.header = make_header(header)
-    out.height, out.width = info.height, info.width
-    out.distortion_model = info.distortion_model
-    out.d, out.k, out.r, out.p = info.d, info.k, info.r, info.p
-    out.binning_x, out.binning_y = info.binning_x, info.binning_y
-    out.roi = info.roi
-    return out
+    return camera_info_with_header(info, header)  # as process_bag writes depth/camera_info

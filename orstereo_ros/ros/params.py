@@ -21,14 +21,18 @@ from rclpy.node import Node
 
 from orstereo_ros.errors import ConfigError
 
-__all__ = ['BACKEND_CHOICES', 'DEVICE_CHOICES', 'ENGINE_PARAMS', 'PARAMS', 'SPECS', 'ParamSpec',
-           'check_change', 'check_engine_config', 'declare_parameters', 'engine_changes',
-           'iterations', 'plain_value']
+__all__ = ['BACKEND_CHOICES', 'DEVICE_CHOICES', 'DISPARITY_PARAMS', 'ENGINE_PARAMS', 'PARAMS',
+           'SPECS', 'TRANSPORT_CHOICES', 'ParamSpec', 'check_change', 'check_engine_config',
+           'declare_parameters', 'disparity_window', 'engine_changes', 'iterations',
+           'plain_value']
 
 BACKEND_CHOICES = ('orstereo', 'orstereo_phase1', 'sgbm')
 DEVICE_CHOICES = ('auto', 'cpu', 'cuda')
 PRECISION_CHOICES = ('fp32', 'fp16', 'bf16')
 INITIALIZER_CHOICES = ('network', 'sgbm')
+TRANSPORT_CHOICES = ('raw', 'compressed')
+# The disparity window parameters: one rule (disparity_window) for all three.
+DISPARITY_PARAMS = ('min_disparity', 'max_disparity', 'disparity_range')
 
 
 @dataclass(frozen=True)
@@ -91,10 +95,11 @@ _P = ParamSpec
 PARAMS: tuple[ParamSpec, ...] = (
     # matcher (static: the backend is built once)
     _P('backend', 'orstereo', 'stereo matcher: orstereo (learned, two-phase), orstereo_phase1 '
-       'or sgbm (OpenCV, no weights); a learned backend whose weights cannot be loaded falls '
-       'back to sgbm (reported on /diagnostics)', choices=BACKEND_CHOICES, live=False),
+       'or sgbm (OpenCV, no weights, no PyTorch); a learned backend that cannot be built (no '
+       'PyTorch, weights that cannot be loaded) falls back to sgbm (reported on /diagnostics)',
+       choices=BACKEND_CHOICES, live=False),
     _P('weights', '', 'safetensors checkpoint of the learned backends; empty = the shipped '
-       'weights (share/orstereo_ros/weights)', live=False),
+       'weights (orstereo_ros/weights/ in the installed package)', live=False),
     _P('device', 'auto', 'torch device: auto (cuda if available), cpu, cuda or cuda:N',
        live=False),
     _P('precision', 'fp32', 'inference precision on CUDA (CPU always runs fp32)',
@@ -113,11 +118,19 @@ PARAMS: tuple[ParamSpec, ...] = (
        '(BDE + BME)',
        choices=INITIALIZER_CHOICES),
     _P('max_disparity', 256, 'disparity search range at full resolution (px); sgbm rounds '
-       'it up to a multiple of 16', 1, 4096),
+       'it up to a multiple of 16; ignored when disparity_range > 0', 1, 4096),
+    _P('min_disparity', 0, 'smallest valid disparity (px, stereo_image_proc); smaller ones '
+       'are published invalid', 0, 4095),
+    _P('disparity_range', 0, 'stereo_image_proc: search up to min_disparity + '
+       'disparity_range (px) instead of max_disparity; 0 = use max_disparity', 0, 4096),
     # outputs (live)
     _P('occlusion_threshold', 0.5, 'occlusion probability above which a pixel is occluded '
        '(occlusion mask 255, and dropped from the cloud)', 0.0, 1.0),
     _P('publish_occlusion_probability', False, 'also publish occlusion_probability (32FC1)'),
+    _P('min_confidence', 0.0, 'pixels whose confidence is below this are NaN in depth and '
+       'left out of the cloud (the disparity keeps them); 0 = keep everything', 0.0, 1.0),
+    _P('publish_disparity_color', False, 'also publish disparity/image_color (bgr8, '
+       'colourised over the disparity window) for viewers without DisparityImage'),
     _P('publish_point_cloud', True, 'publish points2 (needs camera_info)'),
     _P('point_cloud_stride', 1, 'point cloud decimation in both directions', 1, 64),
     _P('point_cloud_organized', True, 'organized cloud (image grid, NaN where invalid); '
@@ -136,6 +149,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        'of exactly', live=False),
     _P('approximate_sync_tolerance_seconds', 0.0, 'approximate sync: largest stamp spread of '
        'a set (s); 0 = unbounded', 0.0, 10.0, live=False),
+    _P('image_transport', 'raw', 'input transport, as stereo_image_proc: raw (Image on '
+       '<side>/image_rect) or compressed (CompressedImage, jpeg / png, on '
+       '<side>/image_rect/compressed)', choices=TRANSPORT_CHOICES, live=False),
+    _P('use_system_default_qos', False, 'subscribe and publish with the system default QoS '
+       'instead of SensorDataQoS / reliable depth 1 and the qos_overrides parameters',
+       live=False),
     _P('cache_camera_info', True, 'true: synchronize the two images by stamp and use the '
        'latest camera_info of each side (works without camera_info: disparity and occlusion '
        'only); false: synchronize all four topics by stamp, as stereo_image_proc', live=False),
@@ -208,11 +227,38 @@ def check_change(name: str, value: Any, current: Mapping[str, Any]) -> str | Non
             merged['patch_overlap'] > merged['patch_size'] // 2:
         return (f'patch_overlap: expected <= patch_size/2 = {merged["patch_size"] // 2}, '
                 f'got {merged["patch_overlap"]}')
+    if name in DISPARITY_PARAMS and all(p in merged for p in DISPARITY_PARAMS):
+        try:
+            disparity_window(merged)
+        except ConfigError as err:
+            return str(err)
     if name in ('min_depth', 'max_depth') and merged['max_depth'] > 0 \
             and merged['max_depth'] <= merged['min_depth']:
         return (f'depth range: expected max_depth > min_depth (or 0 = no limit), got '
                 f'min_depth {merged["min_depth"]}, max_depth {merged["max_depth"]}')
     return None
+
+
+def disparity_window(values: Mapping[str, Any]) -> tuple[int, int]:
+    """(min_disparity, upper end) of the search in raw px from the parameter values.
+
+    The upper end is min_disparity + disparity_range when disparity_range > 0 (the names of
+    stereo_image_proc), else max_disparity. It is the backend's max_disparity and the
+    DisparityImage max_disparity (before the principal-point offset).
+
+    Raises:
+        ConfigError: the window is empty (upper end <= min_disparity) or ends above 4096.
+    """
+    low, span = int(values['min_disparity']), int(values['disparity_range'])
+    high = low + span if span > 0 else int(values['max_disparity'])
+    if high <= low or high > SPECS['max_disparity'].high:
+        msg = (f'disparity range: expected min_disparity < upper end <= '
+               f'{int(SPECS["max_disparity"].high)} (upper end = min_disparity + '
+               f'disparity_range, or max_disparity when disparity_range is 0), got '
+               f'min_disparity {low}, disparity_range {span}, max_disparity '
+               f'{values["max_disparity"]}')
+        raise ConfigError(msg)
+    return low, high
 
 
 def engine_changes(values: Mapping[str, Any]) -> dict[str, Any]:

@@ -319,6 +319,11 @@ class StereoSynchronizer:
             self._closed = True
             self._cond.notify_all()
 
+    def reopen(self) -> None:
+        """Undo close(): take() waits for sets again (a managed node's next activation)."""
+        with self._cond:
+            self._closed = False
+
     def reset(self) -> None:
         """Forget queued messages and the pending set (e.g. after a time jump); keep stats."""
         with self._cond:

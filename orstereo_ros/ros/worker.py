@@ -14,7 +14,7 @@ import numpy as np
 from orstereo_ros.engine.result import StereoBackend, StereoResult
 from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer
 
-__all__ = ['InferenceWorker', 'infer_with_oom_retry', 'oom_error_types']
+__all__ = ['InferenceWorker', 'free_cuda_cache', 'infer_with_oom_retry', 'oom_error_types']
 
 
 def oom_error_types() -> tuple[type[BaseException], ...]:
@@ -28,7 +28,8 @@ def oom_error_types() -> tuple[type[BaseException], ...]:
     return (cls,) if cls is not None else ()
 
 
-def _free_cuda_cache() -> None:
+def free_cuda_cache() -> None:
+    """torch.cuda.empty_cache() when torch is imported and CUDA is available."""
     torch = sys.modules.get('torch')
     if torch is not None and torch.cuda.is_available():
         torch.cuda.empty_cache()
@@ -51,7 +52,7 @@ def infer_with_oom_retry(backend: StereoBackend, left: np.ndarray, right: np.nda
             if batch is None or batch <= 1 or not hasattr(backend, 'configure'):
                 raise
             new = max(1, batch // 2)
-            _free_cuda_cache()
+            free_cuda_cache()
             backend.configure(patch_batch=new)
             if on_retry is not None:
                 on_retry(batch, new)
@@ -77,10 +78,17 @@ class InferenceWorker:
         self._poll = poll
         self._stop = threading.Event()
         self._busy = threading.Event()
+        self._started = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
+        self._started = True
         self._thread.start()
+
+    @property
+    def started(self) -> bool:
+        """True once start() was called (a thread runs once: a new worker starts again)."""
+        return self._started
 
     @property
     def alive(self) -> bool:

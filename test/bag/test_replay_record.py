@@ -12,6 +12,7 @@ import pytest
 
 from orstereo_ros import make_sample_bag
 from orstereo_ros.bag.reader import BagReader
+from orstereo_ros.ros.signals import split_ros_args
 
 TOPICS = ['/stereo/left/image_rect', '/stereo/left/camera_info', '/stereo/right/image_rect',
           '/stereo/right/camera_info']
@@ -121,3 +122,30 @@ def test_replay_of_garbage_after_the_magic_names_the_damage_and_its_offset(tmp_p
     assert replay.returncode == 1
     assert re.search(r'garbage\.mcap: invalid record opcode 0x42 .* at byte offset 8',
                      replay.stderr), replay.stderr
+
+
+def test_replay_hands_rcl_only_its_ros_args_so_remaps_raise_no_deprecation_warning(tmp_path):
+    bag = tmp_path / 'remapped'
+    assert make_sample_bag.main([str(bag), '--synthetic', '--size', '32x24', '--frames', '1',
+                                 '--max-disparity', '4']) == 0
+    remaps = ['--remap', '/stereo/left/image_rect:=/cam/left', '-m',
+              '/stereo/right/image_rect:=/cam/right']
+    for ros_args in ([], ['--ros-args', '--log-level', 'rcl:=debug']):
+        replay = subprocess.run(
+            [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress', *remaps,
+             *ros_args], env=_env(70), capture_output=True, text=True, timeout=60)
+        assert replay.returncode == 0, replay.stderr
+        assert 'published 4 messages on 4 topics' in replay.stdout
+        assert 'deprecated' not in replay.stderr and '[WARN]' not in replay.stderr, \
+            replay.stderr
+        # The --ros-args part, and only that, reaches rcl.
+        assert ('[DEBUG] [' in replay.stderr) == bool(ros_args), replay.stderr
+
+
+def test_split_ros_args_keeps_the_tools_options_and_every_ros_args_block():
+    argv = ['bag', '--remap', 'a:=b', '--ros-args', '-r', '__node:=x', '--', '--loop',
+            '--ros-args', '-p', 'use_sim_time:=true']
+    assert split_ros_args(argv) == (
+        ['bag', '--remap', 'a:=b', '--loop'],
+        ['--ros-args', '-r', '__node:=x', '--ros-args', '-p', 'use_sim_time:=true'])
+    assert split_ros_args(['bag', '-m', 'a:=b']) == (['bag', '-m', 'a:=b'], [])

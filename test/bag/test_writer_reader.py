@@ -71,6 +71,30 @@ def test_writer_uses_rosbag2_schema_and_channel_conventions(tmp_path, stereo_mes
         assert embedded['version'] == 9 and embedded['message_count'] == 18
 
 
+
+def test_two_image_topics_share_one_image_schema_as_in_rosbag2(tmp_path, stereo_messages):
+    """A topic copied with its source schema text and one written from a message: one
+    sensor_msgs/msg/Image schema, read back with the plain mcap reader."""
+    out = tmp_path / 'bag.mcap'
+    image_text = full_definition_text('sensor_msgs/msg/Image')
+    with BagWriter(out) as writer:
+        writer.add_topic('/left/image_rect', 'sensor_msgs/msg/Image', SENSOR_DATA,
+                         definition=image_text)  # as process_bag copies an input topic
+        for topic, msg in stereo_messages:
+            writer.write(topic, msg)
+        writer.write('/depth', stereo_messages[0][1])
+    with open(out, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    images = [s for s in summary.schemas.values() if s.name == 'sensor_msgs/msg/Image']
+    assert len(images) == 1
+    assert images[0].data.decode() == image_text
+    names = [s.name for s in summary.schemas.values()]
+    assert len(names) == len(set(names)), names
+    image_channels = {c.topic: c.schema_id for c in summary.channels.values()
+                      if summary.schemas[c.schema_id].name == 'sensor_msgs/msg/Image'}
+    assert image_channels == dict.fromkeys(['/left/image_rect', '/right/image_rect', '/depth'],
+                                           images[0].id)
+
 def test_independent_mcap_ros2_decoder_reads_our_bag(tmp_path, stereo_messages):
     out = tmp_path / 'bag.mcap'
     with BagWriter(out, compression='zstd') as writer:

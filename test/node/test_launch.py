@@ -84,7 +84,8 @@ def test_launch_arguments_are_stereo_image_proc_style_with_shipped_defaults(stub
     assert declared['right_namespace'] == 'right'
     assert declared['params_file'] == '/opt/ros/jazzy/share/orstereo_ros/config/orstereo.yaml'
     assert {'backend', 'weights', 'device', 'approximate_sync', 'always_process',
-            'use_sim_time', 'disparity_topic', 'points2_topic', 'depth_camera_info_topic'} \
+            'use_sim_time', 'disparity_topic', 'points2_topic', 'depth_image_rect_topic',
+            'depth_camera_info_topic', 'image_transport'} \
         <= set(declared)
 
 
@@ -95,8 +96,14 @@ def test_default_launch_remaps_inputs_into_left_and_right_namespaces(stubbed):
         ('orstereo_ros', 'stereo_node', 'stereo_node')
     assert node['namespace'] == ''
     assert node['remappings'] == [
-        ('left/image_rect', 'left/image_rect'), ('left/camera_info', 'left/camera_info'),
-        ('right/image_rect', 'right/image_rect'), ('right/camera_info', 'right/camera_info')]
+        ('left/image_rect', 'left/image_rect'),
+        ('left/image_rect/compressed', 'left/image_rect/compressed'),
+        ('left/image_rect_color', 'left/image_rect_color'),
+        ('left/image_rect_color/compressed', 'left/image_rect_color/compressed'),
+        ('left/camera_info', 'left/camera_info'),
+        ('right/image_rect', 'right/image_rect'),
+        ('right/image_rect/compressed', 'right/image_rect/compressed'),
+        ('right/camera_info', 'right/camera_info')]
     assert node['parameters'] == ['/opt/ros/jazzy/share/orstereo_ros/config/orstereo.yaml',
                                   {'use_sim_time': False}]
 
@@ -108,8 +115,14 @@ def test_launch_arguments_move_topics_and_override_parameters(stubbed):
                     params_file='/tmp/p.yaml', use_sim_time='true')
     assert node['namespace'] == 'stereo'
     assert node['remappings'] == [
-        ('left/image_rect', '/cam/left/image_rect'), ('left/camera_info', '/cam/left/camera_info'),
-        ('right/image_rect', 'cam_r/image_rect'), ('right/camera_info', 'cam_r/camera_info'),
+        ('left/image_rect', '/cam/left/image_rect'),
+        ('left/image_rect/compressed', '/cam/left/image_rect/compressed'),
+        ('left/image_rect_color', '/cam/left/image_rect_color'),
+        ('left/image_rect_color/compressed', '/cam/left/image_rect_color/compressed'),
+        ('left/camera_info', '/cam/left/camera_info'),
+        ('right/image_rect', 'cam_r/image_rect'),
+        ('right/image_rect/compressed', 'cam_r/image_rect/compressed'),
+        ('right/camera_info', 'cam_r/camera_info'),
         ('points2', 'cloud')]
     assert node['parameters'] == ['/tmp/p.yaml', {'backend': 'sgbm', 'always_process': True,
                                                   'use_sim_time': True}]

@@ -10,6 +10,7 @@ import yaml
 from rcl_interfaces.msg import ParameterType
 
 from orstereo_ros.engine.engine import EngineConfig
+from orstereo_ros.errors import ConfigError
 from orstereo_ros.ros import params as P
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'orstereo.yaml'
@@ -52,7 +53,7 @@ def test_static_parameters_are_the_matcher_sync_and_camera_info_options():
     static = {spec.name for spec in P.PARAMS if not spec.live}
     assert static == {'backend', 'weights', 'device', 'precision', 'queue_size',
                       'approximate_sync', 'approximate_sync_tolerance_seconds',
-                      'cache_camera_info'}
+                      'cache_camera_info', 'image_transport', 'use_system_default_qos'}
 
 
 @pytest.mark.parametrize(('name', 'value', 'reason'), [
@@ -82,3 +83,29 @@ def test_engine_changes_split_rru_iterations_per_phase():
     assert P.check_engine_config(EngineConfig(), {'patch_size': 96, 'patch_overlap': 60}) == \
         'patch_overlap must be in [0, patch_size/2=48], got 60'
     assert P.check_engine_config(EngineConfig(), {'patch_size': 96}) is None
+
+
+def test_disparity_window_is_min_plus_range_or_max_disparity():
+    defaults = {spec.name: spec.default for spec in P.PARAMS}
+    assert P.disparity_window(defaults) == (0, 256)
+    assert P.disparity_window({**defaults, 'min_disparity': 8}) == (8, 256)
+    assert P.disparity_window({**defaults, 'min_disparity': 8, 'disparity_range': 24}) == (8, 32)
+    assert P.disparity_window({**defaults, 'disparity_range': 64, 'max_disparity': 1}) == (0, 64)
+
+
+@pytest.mark.parametrize(('name', 'value', 'values'), [
+    ('min_disparity', 256, {}),
+    ('max_disparity', 8, {'min_disparity': 8}),
+    ('disparity_range', 4090, {'min_disparity': 8}),
+])
+def test_disparity_window_is_checked_with_one_rule(name, value, values):
+    current = {**{spec.name: spec.default for spec in P.PARAMS}, **values}
+    reason = P.check_change(name, value, current)
+    merged = {**current, name: value}
+    assert reason == (
+        f'disparity range: expected min_disparity < upper end <= 4096 (upper end = '
+        f'min_disparity + disparity_range, or max_disparity when disparity_range is 0), got '
+        f'min_disparity {merged["min_disparity"]}, disparity_range {merged["disparity_range"]}, '
+        f'max_disparity {merged["max_disparity"]}')
+    with pytest.raises(ConfigError, match=r'^disparity range: expected min_disparity < upper'):
+        P.disparity_window(merged)

@@ -39,7 +39,7 @@ def test_demo_replays_the_sample_through_stereo_node_and_records_every_frame(tmp
     assert types == {'/stereo/disparity': 'stereo_msgs/msg/DisparityImage',
                      '/stereo/occlusion': 'sensor_msgs/msg/Image',
                      '/stereo/points2': 'sensor_msgs/msg/PointCloud2',
-                     '/stereo/depth': 'sensor_msgs/msg/Image'}
+                     '/stereo/depth/image_rect': 'sensor_msgs/msg/Image'}
     assert not (out / 'outputs' / 'stale.txt').exists()
     pngs = sorted(p.name for p in (out / 'previews').glob('*.png'))
     assert pngs == sorted(f'{kind}_{i:04d}.png' for kind in ('disparity', 'error', 'occlusion')

@@ -4,18 +4,24 @@ from __future__ import annotations
 
 import array
 
+import cv2
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image
 
 from orstereo_ros.errors import InputError
 from orstereo_ros.ros.image_codec import (
     ENCODINGS,
+    compressed_format,
+    compressed_to_rgb,
     image_to_numpy,
     image_to_rgb,
+    is_compressed,
+    numpy_to_compressed,
     numpy_to_image,
     scale_float_pair,
+    stereo_image_to_array,
 )
 
 H, W = 5, 7
@@ -204,3 +210,67 @@ def test_negative_floats_are_offset_into_0_1():
     assert observed == (-2.0, 2.0)
     np.testing.assert_allclose(out_l, [[0.0, 0.5], [0.75, 1.0]])
     np.testing.assert_allclose(out_r, [[0.25, 0.5], [0.625, 0.75]])
+
+
+# -- CompressedImage (image_transport compressed) ----------------------------------------------
+
+
+@pytest.mark.parametrize(('fmt', 'codec'), [
+    ('bgr8; jpeg compressed bgr8', 'jpeg'), ('rgb8; jpeg compressed bgr8', 'jpeg'),
+    ('mono8; png compressed mono8', 'png'), ('mono16; png compressed mono16', 'png'),
+    ('jpeg', 'jpeg'), ('jpg', 'jpeg'), ('png', 'png'), ('PNG', 'png'),
+])
+def test_compressed_format_reads_image_transport_format_strings(fmt, codec):
+    assert compressed_format(fmt) == codec
+
+
+@pytest.mark.parametrize('fmt', ['32FC1; compressedDepth png', 'tiff', '', 'rgb8; webp'])
+def test_compressed_format_rejects_other_codecs_as_encoding(fmt):
+    with pytest.raises(InputError, match=r'^encoding: unsupported CompressedImage format'):
+        compressed_format(fmt)
+
+
+@pytest.mark.parametrize('shape', [(H, W, 3), (H, W)])
+@pytest.mark.parametrize('dtype', [np.uint8, np.uint16])
+def test_png_round_trips_exactly_as_rgb_or_grey(shape, dtype):
+    arr = np.random.default_rng(1).integers(0, np.iinfo(dtype).max, shape, endpoint=True
+                                            ).astype(dtype)
+    msg = numpy_to_compressed(arr, 'png', frame_id='cam', stamp=2_000_000_007)
+    kind = ('rgb' if len(shape) == 3 else 'mono') + ('16' if dtype == np.uint16 else '8')
+    target = kind.replace('rgb', 'bgr')
+    assert msg.format == f'{kind}; png compressed {target}'
+    assert (msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec) == ('cam', 2, 7)
+    assert is_compressed(msg) and not is_compressed(numpy_to_image(arr, kind))
+    out = stereo_image_to_array(deserialize_message(serialize_message(msg), CompressedImage))
+    assert out.dtype == dtype
+    np.testing.assert_array_equal(out, arr)
+
+
+def test_payload_written_by_opencv_in_bgr_order_decodes_to_rgb():
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    rgb[..., 0] = 200  # red
+    ok, png = cv2.imencode('.png', cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    msg = CompressedImage(format='bgr8; png compressed bgr8', data=png.tobytes())
+    np.testing.assert_array_equal(compressed_to_rgb(msg), rgb)
+    ok, png = cv2.imencode('.png', cv2.cvtColor(rgb, cv2.COLOR_RGB2BGRA))
+    msg = CompressedImage(format='png', data=png.tobytes())
+    np.testing.assert_array_equal(compressed_to_rgb(msg), rgb)  # alpha dropped
+
+
+def test_jpeg_decodes_close_to_the_original():
+    yy, xx = np.mgrid[0:48, 0:64]
+    arr = np.stack([xx * 4, yy * 5, (xx + yy) * 2], -1).astype(np.uint8)
+    out = compressed_to_rgb(numpy_to_compressed(arr, 'jpeg', quality=95))
+    assert out.shape == arr.shape and out.dtype == np.uint8
+    assert np.abs(out.astype(int) - arr).mean() < 2.0
+
+
+@pytest.mark.parametrize('data', [b'', b'not an image at all', 'truncated'])
+def test_corrupt_payload_raises_a_data_error(data):
+    good = numpy_to_compressed(np.zeros((H, W, 3), np.uint8), 'png')
+    if data == 'truncated':
+        data = bytes(good.data)[:30]
+    msg = CompressedImage(format=good.format, data=data)
+    with pytest.raises(InputError, match=rf"^data: {len(data)} bytes are not a decodable png "
+                                         r"image \('rgb8; png compressed bgr8'\)$"):
+        compressed_to_rgb(msg)
