@@ -8,24 +8,9 @@ import sys
 import textwrap
 from pathlib import Path
 
+from test.no_torch import NO_TORCH
+
 REPO = Path(__file__).resolve().parents[2]
-
-NO_TORCH = '''
-import sys
-
-
-class NoTorch:
-    """Finds nothing for torch: every import of it raises ModuleNotFoundError."""
-
-    def find_spec(self, name, path=None, target=None):
-        if name.partition('.')[0] == 'torch':
-            raise ModuleNotFoundError(f'No module named {name!r}', name=name)
-        return None
-
-
-sys.meta_path.insert(0, NoTorch())
-'''
-
 
 def _run_without_torch(code: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, '-c', NO_TORCH + textwrap.dedent(code)], cwd=REPO,

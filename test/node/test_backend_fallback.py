@@ -3,78 +3,31 @@ the node starts, warns once and reports the fallback in /diagnostics."""
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
-import threading
-from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from orstereo_ros.engine import BACKENDS, create_backend
 from orstereo_ros.ros.messages import disparity_image_to_numpy
+from test.no_torch import NO_TORCH
 from test.node.harness import fresh_namespace, output_for, pair_messages, rendered, wait_until
+from test.node.test_stereo_node_main import NodeProcess
 
 ROS_DOMAIN_ID = 58
-REPO = Path(__file__).resolve().parents[2]
 MAX_DISP = 64
 
 # stereo_node on a Python where `import torch` fails as it does where torch is not installed.
-NO_TORCH_NODE = '''
-import sys
-
-
-class NoTorch:
-    """Finds nothing for torch: every import of it raises ModuleNotFoundError."""
-
-    def find_spec(self, name, path=None, target=None):
-        if name.partition('.')[0] == 'torch':
-            raise ModuleNotFoundError(f'No module named {name!r}', name=name)
-        return None
-
-
-sys.meta_path.insert(0, NoTorch())
+NO_TORCH_NODE = NO_TORCH + '''
 from orstereo_ros.stereo_node import main
 
 sys.exit(main())
 '''
 
 
-class NoTorchNode:
-    """stereo_node without torch in a subprocess, its log (stdout + stderr) line by line."""
-
-    def __init__(self, ns: str, *ros_args: str) -> None:
-        env = dict(os.environ, ROS_DOMAIN_ID=str(ROS_DOMAIN_ID),
-                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
-                   RCUTILS_LOGGING_BUFFERED_STREAM='0')
-        env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
-        self.proc = subprocess.Popen(
-            [sys.executable, '-c', NO_TORCH_NODE, '--ros-args', '-r', f'__ns:={ns}',
-             *ros_args], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    @property
-    def log(self) -> str:
-        return '\n'.join(self.lines)
-
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            rc = self.proc.wait(20.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            raise
-        self._reader.join(5.0)
-        return rc
+def no_torch_node(ns: str, *ros_args: str) -> NodeProcess:
+    """stereo_node without torch in a subprocess, its log collected line by line."""
+    return NodeProcess(ns, *ros_args, domain=ROS_DOMAIN_ID, command=('-c', NO_TORCH_NODE))
 
 
 def _values(status: DiagnosticStatus) -> dict[str, str]:
@@ -83,7 +36,7 @@ def _values(status: DiagnosticStatus) -> dict[str, str]:
 
 def test_node_without_torch_falls_back_to_sgbm_with_one_warning_and_diagnostics(ros):
     ns = fresh_namespace()
-    node = NoTorchNode(ns, '-p', 'backend:=orstereo', '-p', 'device:=cpu',
+    node = no_torch_node(ns, '-p', 'backend:=orstereo', '-p', 'device:=cpu',
                        '-p', f'max_disparity:={MAX_DISP}')
     peer = ros.peer(ns)
     pair = rendered(6, 96, 128)
@@ -110,7 +63,7 @@ def test_node_without_torch_falls_back_to_sgbm_with_one_warning_and_diagnostics(
                                                                for s in a.status))
         status = next(s for s in arrays[-1].status if s.name == name)
     finally:
-        rc = node.stop()
+        rc = node.stop(signal.SIGINT)
         ros.stop(peer)
     # The disparity is sgbm's, computed here on the same pair.
     reference = create_backend('sgbm', max_disparity=MAX_DISP).infer(pair.left, pair.right)

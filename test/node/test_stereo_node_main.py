@@ -21,15 +21,15 @@ REPO = Path(__file__).resolve().parents[2]
 class NodeProcess:
     """The node in a subprocess, its stderr (rclpy's log) collected line by line."""
 
-    def __init__(self, ns: str, *ros_args: str, domain: int = ROS_DOMAIN_ID) -> None:
+    def __init__(self, ns: str, *ros_args: str, domain: int = ROS_DOMAIN_ID,
+                 command: tuple[str, ...] = ('-m', 'orstereo_ros.stereo_node')) -> None:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
                    RCUTILS_LOGGING_BUFFERED_STREAM='0')
         env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
         self.proc = subprocess.Popen(
-            [sys.executable, '-m', 'orstereo_ros.stereo_node', '--ros-args', '-r',
-             f'__ns:={ns}', *ros_args], cwd=REPO, env=env, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, text=True)
+            [sys.executable, *command, '--ros-args', '-r', f'__ns:={ns}', *ros_args],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
