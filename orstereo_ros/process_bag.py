@@ -2,13 +2,23 @@
 
     python -m orstereo_ros.process_bag flight_bag -o flight_depth --backend sgbm
     python -m orstereo_ros.process_bag flights/ -o depth/      # every bag in a folder
+    python -m orstereo_ros.process_bag flights/ --out depth/ --ray [--address auto]
+
+With --ray each bag (or each --window-seconds window of a bag, merged back in time order) is
+a Ray task: a local Ray on this machine's CPUs, or the cluster at --address. A task whose worker
+dies or raises is retried --retries times; the other bags go on meanwhile.
+
+An output that reads back complete (marker 'orstereo_ros.status: complete' and its frame count)
+is skipped, so a rerun resumes where the last one stopped; --overwrite redoes it. An unfinished
+output of process_bag (interrupted, partial) is removed and redone.
 
 Bare .mcap files in a folder are separate bags; a folder is one (split) bag when it has a
 metadata.yaml, or only rosbag2-named files '<folder>_0.mcap', '<folder>_1.mcap', .... Bags found
 inside a folder that are outputs of process_bag (custom_data 'orstereo_ros.output') are
 skipped, so a rerun does not process its own outputs.
 
-Exit status: 0 when every frame of every bag was processed; 1 when any frame failed, a
+Exit status: 0 when every frame of every bag was processed (or was already); 1 when any frame
+failed, a
 message could not be decoded, images stayed unpaired or a bag is damaged or cannot be
 written (each is named; the other bags are processed); 2 for bad arguments or nothing to
 process; 130 on SIGINT/SIGTERM (the bag under way is finished with the frames processed so
@@ -24,15 +34,29 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from orstereo_ros.bag.fleet import (
+    BagJob,
+    BagResult,
+    FleetOptions,
+    result_of,
+    run_fleet,
+    summary_table,
+    write_summary,
+)
 from orstereo_ros.bag.metadata import METADATA_FILE
 from orstereo_ros.bag.process import (
+    FAILURES_KEY,
     FRAMES_KEY,
     OUTPUT_KEY,
     STATUS_KEY,
+    OutputState,
     ProcessOptions,
     ProcessSummary,
     is_output_bag,
+    make_backend,
+    output_state,
     process_bag,
+    remove_output,
 )
 from orstereo_ros.bag.reader import read_custom_data, split_bag_files
 from orstereo_ros.bag.writer import is_temporary
@@ -56,8 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='process_bag', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('inputs', nargs='+', help='bags (folder or .mcap), or folders of bags')
-    p.add_argument('-o', '--output', help="output bag (one input) or folder (several); default "
-                   "'<input>_depth' beside each input")
+    p.add_argument('-o', '--output', '--out', help="output bag (one input) or folder "
+                   "(several); default '<input>_depth' beside each input")
     p.add_argument('--backend', default='sgbm', help="'sgbm', 'orstereo', ... (default sgbm)")
     p.add_argument('--max-disparity', type=float, default=None,
                    help='search range in px (backend option and DisparityImage max)')
@@ -85,6 +109,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help='drop cloud points more likely occluded than this (default 0.5)')
     p.add_argument('--compression', choices=['none', 'zstd', 'lz4'], default='zstd')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.add_argument('--overwrite', action='store_true',
+                   help='redo bags whose output is already complete (default: skip them)')
+    p.add_argument('--summary', type=Path, metavar='PATH',
+                   help='write a JSON summary: per bag frames, failures, s/frame, EPE, error')
+    ray = p.add_argument_group('Ray (a fleet of bags as tasks)')
+    ray.add_argument('--ray', action='store_true', help='run each bag as a Ray task')
+    ray.add_argument('--address', help="join this cluster ('auto' or HOST:PORT); default: "
+                     'start a local Ray on this machine')
+    ray.add_argument('--cpus-per-task', type=float, default=1.0, help='default 1')
+    ray.add_argument('--gpus-per-task', type=float, default=0.0, help='default 0')
+    ray.add_argument('--retries', type=int, default=2,
+                     help='retries of a task whose worker died or raised (default 2)')
+    ray.add_argument('--window-seconds', type=float,
+                     help='split each bag into time windows of this length, one task each')
+    ray.add_argument('--pid-dir', type=Path, help=argparse.SUPPRESS)  # test hook (fleet.py)
     return p
 
 
@@ -196,10 +235,16 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     several = len(bags) > 1
+    if not args.ray and (args.address or args.window_seconds):
+        print('process_bag: --address and --window-seconds need --ray', file=sys.stderr)
+        return 2
+    if args.ray:
+        return _run_on_ray(bags, args, options, topics)
     summaries: list[ProcessSummary] = []
+    results: list[BagResult] = []
     out: Path | None = None
     try:
-        status = _process_all(bags, args, options, backend_options, topics, summaries)
+        status = _process_all(bags, args, options, topics, summaries, results)
     except KeyboardInterrupt as interrupt:
         out = interrupt.args[1] if len(interrupt.args) == 2 else None
         where = _interrupted_message(out) if isinstance(out, Path) else 'interrupted'
@@ -212,13 +257,41 @@ def main(argv: list[str] | None = None) -> int:
         mean = sum(seconds) / len(seconds) if seconds else 0.0
         print(f'total: {len(summaries)}/{len(bags)} bags, {frames} frames, {failures} failures, '
               f'{mean:.3f} s/frame')
+    if args.summary is not None:
+        write_summary(args.summary, results)
     return status
 
 
+def _run_on_ray(bags: list[Path], args: argparse.Namespace, options: ProcessOptions,
+                topics: dict[str, str | None]) -> int:
+    """--ray: every bag as Ray tasks; the summary table, and the JSON with --summary."""
+    several = len(bags) > 1
+    jobs = [BagJob(bag, _output_for(bag, args.output, several)) for bag in bags]
+    fleet = FleetOptions(address=args.address, cpus_per_task=args.cpus_per_task,
+                         gpus_per_task=args.gpus_per_task, retries=args.retries,
+                         window_seconds=args.window_seconds, overwrite=args.overwrite,
+                         progress=not args.no_progress, pid_dir=args.pid_dir)
+    try:
+        results = run_fleet(jobs, options, fleet, topics,
+                            log=lambda text: print(text, file=sys.stderr))
+    except OrstereoError as err:
+        print(f'process_bag: {err}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print('process_bag: interrupted; finished bags stay, unfinished ones are redone by a '
+              'rerun', file=sys.stderr)
+        return 130
+    print(summary_table(results))
+    if args.summary is not None:
+        write_summary(args.summary, results)
+    return 1 if any(r.failed for r in results) else 0
+
+
 def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOptions,
-                 backend_options: dict[str, Any], topics: dict[str, str | None],
-                 summaries: list[ProcessSummary]) -> int:
-    """Process each bag in turn; one bag's failure is reported and the next one goes on.
+                 topics: dict[str, str | None], summaries: list[ProcessSummary],
+                 results: list[BagResult]) -> int:
+    """Process each bag in turn; one bag's failure is reported and the next one goes on. A
+    complete output is skipped (unless --overwrite); an unfinished one of ours is redone.
 
     Raises:
         KeyboardInterrupt: (message, output path of the bag under way) on SIGINT/SIGTERM.
@@ -229,16 +302,21 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
     for bag in bags:
         out = _output_for(bag, args.output, several)
         try:
+            state = output_state(out)
+            if state is OutputState.COMPLETE and not args.overwrite:
+                data = read_custom_data(out)
+                print(f'process_bag: skipping {bag}: {out} is complete', file=sys.stderr)
+                results.append(BagResult(bag, out, 'skipped', int(data.get(FRAMES_KEY, 0)),
+                                         int(data.get(FAILURES_KEY, 0))))
+                continue
+            if state in (OutputState.COMPLETE, OutputState.INCOMPLETE):
+                remove_output(out)
             if backend is None:
-                from orstereo_ros.engine import create_backend
-
-                opts = dict(backend_options)
-                if args.max_disparity is not None:
-                    opts.setdefault('max_disparity', int(-(-args.max_disparity // 1)))
-                backend = create_backend(args.backend, **opts)
+                backend = make_backend(options)
             summary = process_bag(bag, out, options, backend=backend, topics=topics,
                                   log=lambda text: print(text, file=sys.stderr))
             summaries.append(summary)
+            results.append(result_of(summary, _epe_if_wanted(args, summary)))
             for error in summary.errors:
                 print(f'process_bag: {bag}: {error}', file=sys.stderr)
             print(summary.line())
@@ -246,6 +324,7 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
                 status = 1
         except OrstereoError as err:
             print(f'process_bag: {bag}: {err}', file=sys.stderr)
+            results.append(BagResult(bag, out, 'failed', error=str(err)))
             status = 1
         except KeyboardInterrupt as err:
             raise KeyboardInterrupt(str(err), out) from None
@@ -253,8 +332,19 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
             traceback.print_exc()
             print(f'process_bag: {bag}: unexpected {type(err).__name__}: {err}; going on with '
                   f'the next bag', file=sys.stderr)
+            results.append(BagResult(bag, out, 'failed',
+                                     error=f'unexpected {type(err).__name__}: {err}'))
             status = 1
     return status
+
+
+def _epe_if_wanted(args: argparse.Namespace, summary: ProcessSummary) -> float | None:
+    """EPE against the bag's GT, only for the --summary JSON (it reads the output again)."""
+    if args.summary is None or not summary.frames:
+        return None
+    from orstereo_ros.bag.fleet import evaluate_epe
+
+    return evaluate_epe(summary.output, summary.input)
 
 if __name__ == '__main__':
     sys.exit(main())

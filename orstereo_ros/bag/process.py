@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import enum
+import glob
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -14,13 +17,14 @@ import numpy as np
 from orstereo_ros.bag.qos import RELIABLE
 from orstereo_ros.bag.reader import BagMessage, BagReader, TopicInfo, read_custom_data
 from orstereo_ros.bag.signals import signals_held
-from orstereo_ros.bag.writer import BagWriter, Compression
+from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter, Compression
 from orstereo_ros.errors import BagError, OrstereoError
 
 __all__ = [
     'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'OUTPUT_TOPICS', 'STATUS_KEY', 'Frame',
-    'FramePairer', 'ProcessOptions', 'ProcessSummary', 'StereoTopics', 'find_stereo_topics',
-    'is_output_bag', 'process_bag',
+    'FramePairer', 'OutputState', 'ProcessOptions', 'ProcessSummary', 'StereoTopics',
+    'copy_topic', 'find_stereo_topics', 'is_output_bag', 'make_backend', 'output_state',
+    'process_bag', 'remove_output',
 ]
 
 IMAGE = 'sensor_msgs/msg/Image'
@@ -39,6 +43,10 @@ INPUT_KEY = 'orstereo_ros.input'        # the input bag's path
 FRAMES_KEY = 'orstereo_ros.frames'      # frames processed
 FAILURES_KEY = 'orstereo_ros.failures'  # failures counted (complete outputs only)
 _MAX_LISTED_DECODE_ERRORS = 10
+# A time window reads this much before and after itself, so that a frame whose left and right
+# images (or camera_info) were logged on either side of the boundary is still paired; only the
+# frames whose left stamp lies inside the window are processed.
+WINDOW_MARGIN_NS = 1_000_000_000
 
 
 def is_output_bag(path: str | os.PathLike[str]) -> bool:
@@ -50,6 +58,72 @@ def is_output_bag(path: str | os.PathLike[str]) -> bool:
         return read_custom_data(path).get(OUTPUT_KEY) == 'process_bag'
     except OrstereoError:
         return False
+
+
+class OutputState(enum.Enum):
+    """What is at an output path, read back from the disk (output_state)."""
+
+    MISSING = 'missing'        # nothing there
+    COMPLETE = 'complete'      # ours, status complete, frame count matching its disparity
+    INCOMPLETE = 'incomplete'  # ours, but interrupted, partial, or not matching its marker
+    FOREIGN = 'foreign'        # something process_bag did not write (never removed)
+
+
+def output_state(path: str | os.PathLike[str]) -> OutputState:
+    """Read back what is at `path`: COMPLETE only when the marker says 'complete' and its
+    FRAMES_KEY equals the number of DisparityImage messages the bag holds."""
+    path = Path(path)
+    if not (path.exists() or path.is_symlink()):
+        return OutputState.MISSING
+    try:
+        data = read_custom_data(path)
+    except OrstereoError:
+        return OutputState.FOREIGN
+    if data.get(OUTPUT_KEY) != 'process_bag':
+        return OutputState.FOREIGN
+    if data.get(STATUS_KEY) != 'complete':
+        return OutputState.INCOMPLETE
+    try:
+        with BagReader(path, on_error='stop') as reader:
+            if reader.damage:
+                return OutputState.INCOMPLETE
+            written = sum(t.message_count for t in reader.topics.values()
+                          if t.type == 'stereo_msgs/msg/DisparityImage')
+    except OrstereoError:
+        return OutputState.INCOMPLETE
+    return OutputState.COMPLETE if data.get(FRAMES_KEY) == str(written) else \
+        OutputState.INCOMPLETE
+
+
+def remove_output(path: str | os.PathLike[str]) -> None:
+    """Remove an output of process_bag (file or bag folder) and the temporaries a killed
+    writer left beside it ('<name>.incomplete-*').
+
+    Raises:
+        BagError: `path` holds something process_bag did not write.
+    """
+    path = Path(path)
+    if output_state(path) is OutputState.FOREIGN:
+        raise BagError(f'refusing to remove {path}: it is not an output of process_bag')
+    for victim in [path, *path.parent.glob(f'{glob.escape(path.name)}{TEMPORARY_MARK}*')]:
+        if victim.is_dir() and not victim.is_symlink():
+            shutil.rmtree(victim, ignore_errors=True)
+        elif victim.exists() or victim.is_symlink():
+            victim.unlink(missing_ok=True)
+
+
+def make_backend(options: ProcessOptions) -> Any:
+    """The backend options.backend with its options; a max_disparity (px) is rounded up.
+
+    Raises:
+        OrstereoError: unknown backend, or one that cannot be built (see create_backend).
+    """
+    from orstereo_ros.engine import create_backend
+
+    backend_options = dict(options.backend_options)
+    if options.max_disparity is not None:
+        backend_options.setdefault('max_disparity', int(np.ceil(options.max_disparity)))
+    return create_backend(options.backend, **backend_options)
 
 
 class StereoTopics(NamedTuple):
@@ -414,7 +488,8 @@ def process_frame(backend: Any, frame: Frame, options: ProcessOptions,
     return out, dict(result.timings)
 
 
-def _copy_topic(writer: BagWriter, info: TopicInfo) -> None:
+def copy_topic(writer: BagWriter, info: TopicInfo) -> None:
+    """Add a topic to `writer` as `info` describes it (type, QoS, schema, type hash)."""
     writer.add_topic(info.name, info.type, info.qos_profiles or [RELIABLE],
                      definition=info.schema_text or None,
                      encoding=info.schema_encoding or 'ros2msg',
@@ -424,7 +499,9 @@ def _copy_topic(writer: BagWriter, info: TopicInfo) -> None:
 def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLike[str],
                 options: ProcessOptions | None = None, *, backend: Any = None,
                 topics: dict[str, str | None] | None = None,
-                log: Callable[[str], None] = print) -> ProcessSummary:
+                log: Callable[[str], None] = print,
+                window: tuple[int, int] | None = None,
+                on_frame: Callable[[], None] | None = None) -> ProcessSummary:
     """Process every stereo frame of a bag into a new bag.
 
     The output holds the copied inputs (options.inputs) plus `<ns>/disparity`
@@ -443,6 +520,10 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
         topics: optional explicit names: left_image, right_image, left_info, right_info.
         backend: a ready backend (else built from options.backend / backend_options).
         log: where per-frame failures are reported.
+        window: (start, stop) ns: only the frames whose left stamp is in [start, stop), and
+            the copied messages logged in it (the messages within WINDOW_MARGIN_NS outside
+            it are read, to pair frames across the boundary). None: the whole bag.
+        on_frame: called after each frame is processed or counted as failed.
 
     Raises:
         BagError: the input cannot be opened, holds no stereo pair, or the output cannot be
@@ -461,12 +542,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                    f'pair ({len(reader.topics)} topics)')
             raise BagError(msg) from err
         if backend is None:
-            from orstereo_ros.engine import create_backend
-
-            backend_options = dict(options.backend_options)
-            if options.max_disparity is not None:
-                backend_options.setdefault('max_disparity', int(np.ceil(options.max_disparity)))
-            backend = create_backend(options.backend, **backend_options)
+            backend = make_backend(options)
         all_topics = reader.topics
         copied = {'none': [], 'stereo': list(stereo[:4]), 'all': list(all_topics)}.get(
             options.inputs)
@@ -474,25 +550,29 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
             raise BagError(f"inputs must be 'none', 'stereo' or 'all', got {options.inputs!r}")
         counts = (all_topics[stereo.left_image].message_count,
                   all_topics[stereo.right_image].message_count)
-        if counts[0] != counts[1]:
+        if counts[0] != counts[1] and window is None:
             log(f'warning: {input_path}: {counts[0]} left images but {counts[1]} right images; '
                 f'unpaired images will be reported')
         pairer = FramePairer(stereo, slop_ns=options.slop_ns)
         read_topics = set(copied) | set(stereo[:4])
         marker = {OUTPUT_KEY: 'process_bag', STATUS_KEY: 'partial',
                   INPUT_KEY: str(input_path)}
+        inside = _Window(window)
         decode_errors: list[BagError] = []
         with BagWriter(output_path, compression=options.compression,
                        metadata_yaml=options.metadata_yaml, custom_data=marker) as writer:
             bar: Any = _NoBar()
             try:
                 for name in copied:
-                    _copy_topic(writer, all_topics[name])
-                bar = _progress(min(counts), str(summary.input.name), options.progress)
+                    copy_topic(writer, all_topics[name])
+                bar = _progress(min(counts) if window is None else None,
+                                str(summary.input.name), options.progress)
+                if on_frame is not None:
+                    bar = _Tee(bar, on_frame)
                 # Raw payloads: copied topics are written as recorded, and the stereo topics
                 # are decoded one message at a time, so that a bad payload costs one message.
-                for item in reader.messages(read_topics, decode=False):
-                    if item.topic in copied:
+                for item in reader.messages(read_topics, *inside.read_range(), decode=False):
+                    if item.topic in copied and inside.holds(item.log_time_ns):
                         writer.write_serialized(item.topic, item.data, item.log_time_ns,
                                                 item.publish_time_ns)
                     if item.topic in stereo[:4]:
@@ -504,11 +584,13 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                                 log(f'skipped: {err}')
                             continue
                         for frame in pairer.feed(item):
-                            _process(backend, frame, options, stereo, writer, summary, log)
-                            bar.update(1)
+                            if inside.holds(frame.stamp_ns):
+                                _process(backend, frame, options, stereo, writer, summary, log)
+                                bar.update(1)
                 for frame in pairer.finish():
-                    _process(backend, frame, options, stereo, writer, summary, log)
-                    bar.update(1)
+                    if inside.holds(frame.stamp_ns):
+                        _process(backend, frame, options, stereo, writer, summary, log)
+                        bar.update(1)
                 writer.custom_data[STATUS_KEY] = 'complete'
             except KeyboardInterrupt:
                 writer.custom_data[STATUS_KEY] = 'interrupted'
@@ -516,17 +598,49 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
             finally:
                 bar.close()
                 writer.custom_data[FRAMES_KEY] = str(summary.frames)
-            _add_failures(summary, pairer, decode_errors, reader.errors)
+            _add_failures(summary, pairer, decode_errors, reader.errors, inside)
             writer.custom_data[FAILURES_KEY] = str(summary.failures)
     return summary
 
 
+class _Window:
+    """A time window [start, stop) ns of a bag, or the whole bag (None)."""
+
+    def __init__(self, window: tuple[int, int] | None) -> None:
+        self.window = window
+
+    def holds(self, stamp_ns: int) -> bool:
+        """True when `stamp_ns` is inside the window (always, for the whole bag)."""
+        return self.window is None or self.window[0] <= stamp_ns < self.window[1]
+
+    def read_range(self) -> tuple[int | None, int | None]:
+        """(start, stop) log times to read: the window and its margin; (None, None) for all."""
+        if self.window is None:
+            return None, None
+        return max(self.window[0] - WINDOW_MARGIN_NS, 0), self.window[1] + WINDOW_MARGIN_NS
+
+
+class _Tee:
+    """A progress bar that also calls `on_frame` once per frame."""
+
+    def __init__(self, bar: Any, on_frame: Callable[[], None]) -> None:
+        self.bar, self.on_frame = bar, on_frame
+
+    def update(self, n: int = 1) -> None:
+        self.bar.update(n)
+        for _ in range(n):
+            self.on_frame()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def _add_failures(summary: ProcessSummary, pairer: FramePairer, decode_errors: list[BagError],
-                  damage: list[BagError]) -> None:
+                  damage: list[BagError], inside: _Window) -> None:
     """Count and name what was lost: unpaired images, frames without camera_info, undecodable
-    messages (the first few named), damage."""
+    messages (the first few named), damage. In a window, only the images stamped inside it."""
     for side, name in (('l', 'left'), ('r', 'right')):
-        stamps = pairer.unmatched()[side]
+        stamps = [s for s in pairer.unmatched()[side] if inside.holds(s)]
         if stamps:
             summary.failures += len(stamps)
             summary.errors.append(

@@ -14,7 +14,9 @@ class ModelConfig:
 
     Attributes:
         fe_channels: feature channels at levels 0..4 (level i is 1/2^i of full width).
-        bde_max_disparity: disparity range of the level-4 cost volume, full-res pixels.
+        bde_level: feature level of the base estimators BDE and BME: 4 (1/16, the paper's) or
+            3 (1/8: twice the disparity resolution, 8x the cost volume).
+        bde_max_disparity: disparity range of the base cost volume, full-res pixels.
         bde_groups: groups of the group-wise correlation volume.
         bde_channels: channels of the 3-D aggregation convolutions.
         bme_channels: channels of the occlusion encoder-decoder.
@@ -33,6 +35,7 @@ class ModelConfig:
     """
 
     fe_channels: tuple[int, int, int, int, int] = (8, 16, 24, 48, 64)
+    bde_level: int = 4
     bde_max_disparity: int = 256
     bde_groups: int = 8
     bde_channels: int = 16
@@ -50,11 +53,14 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if len(self.fe_channels) != 5 or min(self.fe_channels) < 1:
             raise ConfigError(f'fe_channels must be 5 positive ints, got {self.fe_channels}')
+        if self.bde_level not in (3, 4):
+            raise ConfigError(f'bde_level must be 3 or 4, got {self.bde_level}')
         if self.bde_max_disparity < 16 or self.bde_max_disparity % 16:
             raise ConfigError(f'bde_max_disparity must be a positive multiple of 16, got '
                               f'{self.bde_max_disparity}')
-        if any(c % self.bde_groups for c in self.fe_channels[4:]):
-            raise ConfigError(f'fe_channels[4]={self.fe_channels[4]} must divide into '
+        base_channels = self.fe_channels[self.bde_level]
+        if base_channels % self.bde_groups:
+            raise ConfigError(f'fe_channels[{self.bde_level}]={base_channels} must divide into '
                               f'bde_groups={self.bde_groups}')
         if not set(self.corr_levels) <= {1, 2, 3, 4} or not self.corr_levels:
             raise ConfigError(f'corr_levels must be a subset of 1..4, got {self.corr_levels}')

@@ -1,4 +1,5 @@
-"""BDE: group-wise correlation cost volume at level 4, 3-D aggregation, soft-argmin."""
+"""BDE: group-wise correlation cost volume at the base level (4, or 3), 3-D aggregation,
+soft-argmin."""
 
 from __future__ import annotations
 
@@ -24,11 +25,13 @@ def groupwise_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int
 
 
 class BaseDisparityEstimator(nn.Module):
-    """F4 left/right -> D4 (B, 1, H/16, W/16), level-4 pixels, via soft-argmin."""
+    """Base-level features left/right -> D (B, 1, H/2^level, W/2^level) in that level's
+    pixels, via soft-argmin (level 4 in the paper)."""
 
-    def __init__(self, in_channels: int, max_disparity: int, groups: int, channels: int) -> None:
+    def __init__(self, in_channels: int, max_disparity: int, groups: int, channels: int,
+                 level: int = 4) -> None:
         super().__init__()
-        self.num_disp = max_disparity // 16
+        self.num_disp = max_disparity // 2 ** level
         self.groups = groups
         self.in_channels = in_channels
 

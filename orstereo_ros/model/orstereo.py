@@ -40,8 +40,9 @@ class ORStereoOutput:
         disparity_rru: (B, 1, H, W) D0 before NLR.
         d1_iterations: per RRU iteration, (B, 1, H/2, W/2) total disparity, level-1 pixels.
         o1_iterations: per RRU iteration, (B, 2, H/2, W/2) occlusion logits.
-        d4: (B, 1, H/16, W/16) BDE disparity, level-4 pixels (phase 1 only, else None).
-        o4: (B, 2, H/16, W/16) BME occlusion logits (phase 1 only, else None).
+        d4: (B, 1, H/16, W/16) BDE disparity, level-4 pixels (phase 1 only, else None); at
+            the base level (H/8, level-3 pixels) with ModelConfig.bde_level 3.
+        o4: (B, 2, H/16, W/16) BME occlusion logits (phase 1 only, else None); ditto.
         nlr_gate_logits: (B, 1, H, W) a gated NLR's logits that D0 is wrong, else None.
     """
 
@@ -74,9 +75,11 @@ class ORStereo(nn.Module):
         self.config = config
         c = config.fe_channels
         self.fe = FeatureExtractor(c)
-        self.bde = BaseDisparityEstimator(c[4], config.bde_max_disparity, config.bde_groups,
-                                          config.bde_channels)
-        self.bme = BaseOcclusionEstimator(c[4], config.bme_channels)
+        lv = config.bde_level
+        self.bde = BaseDisparityEstimator(c[lv], config.bde_max_disparity, config.bde_groups,
+                                          config.bde_channels, lv)
+        # D is fed to the BME as D / 16 at level 4 (as trained so far), D / 32 at level 3.
+        self.bme = BaseOcclusionEstimator(c[lv], config.bme_channels, 2.0 ** (8 - lv))
         hc = config.hidden_dim + config.context_dim
         self.context = nn.Sequential(conv(c[1] + c[2], hc), nn.Conv2d(hc, hc, 3, padding=1))
         corr_channels = len(config.corr_levels) * (2 * config.corr_radius + 1)
@@ -100,16 +103,17 @@ class ORStereo(nn.Module):
         """Phase 1: the full model on a (small) pair."""
         self._check(left, right)
         fl, fr = self.fe(left), self.fe(right)
-        d4 = self.bde(fl[4], fr[4])
-        o4 = self.bme(fl[4], fr[4], d4)
+        lv = self.config.bde_level
+        d4 = self.bde(fl[lv], fr[lv])  # base level (4 in the paper), that level's pixels
+        o4 = self.bme(fl[lv], fr[lv], d4)
         # Pre-warp the right features by the initial estimate, so the RRU starts from zero.
         fr_warped = list(fr)
         for i in self.config.corr_levels:
             d_i = F.interpolate(d4, size=fr[i].shape[-2:], mode='bilinear',
-                                align_corners=False) * 2 ** (4 - i)
+                                align_corners=False) * 2.0 ** (lv - i)
             fr_warped[i] = warp_by_disparity(fr[i], d_i)[0]
         d_init0 = F.interpolate(d4, size=left.shape[-2:], mode='bilinear',
-                                align_corners=False) * 16.0
+                                align_corners=False) * 2.0 ** lv
         o1 = F.interpolate(o4, size=fl[1].shape[-2:], mode='bilinear', align_corners=False)
         right_warped = warp_by_disparity(right, d_init0)[0] if self.config.nlr_photometric \
             else None

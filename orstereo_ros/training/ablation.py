@@ -41,6 +41,7 @@ BASE_SAMPLE = SampleConfig(height=256, width=320, max_disparity=160.0, sgbm_init
 # name -> (description, TrainConfig changes, ModelConfig overrides, SampleConfig changes)
 ARMS: dict[str, tuple[str, dict[str, Any], dict[str, Any], dict[str, Any]]] = {
     'baseline': ('profile small, the main run\'s recipe', {}, {}, {}),
+    'bde_l3': ('BDE and BME at 1/8 instead of 1/16', {}, {'bde_level': 3}, {}),
     'gru48': ('ConvGRU hidden 48, motion 48 (wider RRU)', {},
               {'hidden_dim': 48, 'motion_dim': 48}, {}),
     'corr_r2': ('correlation radius 2 (5 taps) at levels 1-4', {}, {'corr_radius': 2}, {}),

@@ -93,11 +93,12 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         total loss and a dict of every term (floats), for the CSV log.
     """
     terms: dict[str, torch.Tensor] = {}
+    base = disp_gt.shape[-1] // out.d4.shape[-1] if out.d4 is not None else 16  # 16 or 8
     if out.d4 is not None:
-        d4_t, v4 = downsample_disparity_gt(disp_gt, valid, 16)
+        d4_t, v4 = downsample_disparity_gt(disp_gt, valid, base)
         terms['d4'] = weights.d4 * masked_smooth_l1(out.d4, d4_t, v4)
     if out.o4 is not None:
-        o4_t, ov4 = occlusion_target(occluded, valid, 16)
+        o4_t, ov4 = occlusion_target(occluded, valid, base)
         terms['o'] = weights.o * masked_cross_entropy(out.o4, o4_t, ov4)
     n = len(out.d1_iterations)
     if n:

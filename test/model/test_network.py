@@ -196,3 +196,21 @@ def test_gated_nlr_scales_the_residual_by_its_gate():
     assert float(logits.std()) > 0  # a per-pixel gate
     torch.testing.assert_close(r, torch.sigmoid(logits) * r_plain)
     torch.testing.assert_close(d, d0 + r)
+
+
+def test_base_estimators_at_level_3_give_1_8_outputs_and_train():
+    from orstereo_ros.training.losses import LossWeights, orstereo_loss
+
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(bde_level=3, bde_max_disparity=64))
+    left, right = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
+    out = model(left, right, iters=2)
+    assert out.d4.shape == (1, 1, 8, 12) and out.o4.shape == (1, 2, 8, 12)
+    assert out.disparity.shape == (1, 1, 64, 96)
+    assert model.bde.num_disp == 8  # 64 px at 1/8
+    gt = torch.full((1, 1, 64, 96), 16.0)
+    valid = torch.ones(1, 1, 64, 96, dtype=torch.bool)
+    loss, terms = orstereo_loss(out, gt, valid, torch.zeros_like(valid), LossWeights())
+    loss.backward()
+    assert model.bde.classify.weight.grad.abs().sum() > 0
+    assert terms['d4'] > 0
