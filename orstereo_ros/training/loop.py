@@ -242,7 +242,9 @@ class Trainer:
         t_start, cpu_start = time.time(), time.process_time()
         last_ckpt = t_start
         self.model.train()
-        bar = tqdm(total=int(cfg.minutes * 60), unit='s', desc='train', mininterval=10)
+        # The bar counts the budget that ends the run: CPU seconds when one is set, else wall.
+        bar = tqdm(total=int((cfg.cpu_minutes or cfg.minutes) * 60), unit='s',
+                   desc='train (CPU s)' if cfg.cpu_minutes else 'train', mininterval=10)
         amp = self.device.type == 'cuda' and cfg.amp
         try:
             for batch in loader:
@@ -274,7 +276,8 @@ class Trainer:
                     tqdm.write(f'step {self.step}: ' + ', '.join(
                         f'{k}={row[k]:.3f}' for k in VAL_FIELDS))
                 writer.writerow(row)
-                bar.n = int(time.time() - t_start)
+                bar.n = int(time.process_time() - cpu_start if cfg.cpu_minutes
+                            else time.time() - t_start)
                 bar.set_postfix(step=self.step, epe=f'{terms["epe"]:.2f}', mode=mode[0])
                 bar.update(0)
                 if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
