@@ -67,7 +67,11 @@ def main(argv: list[str] | None = None,
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)
-    signals.restore()
+    if signals.received:
+        # Python's finalization puts SIGINT/SIGTERM back to their default action (exit by the
+        # signal, -2); a late second signal while the process exits must not turn exit 0 into
+        # that. It is already leaving, so further signals are ignored.
+        signals.ignore_further()
     return status
 
 

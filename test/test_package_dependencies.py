@@ -39,6 +39,7 @@ ROSDEP_KEYS = {
 PIP_ONLY = {
     'mcap': 'mcap',
     'mcap_ros2': 'mcap-ros2-support',
+    'ray': 'ray',
     'safetensors': 'safetensors',
 }
 FIRST_PARTY = {'orstereo_ros', 'test'}

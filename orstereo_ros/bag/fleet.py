@@ -15,6 +15,7 @@ import math
 import os
 import secrets
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -44,11 +45,12 @@ from orstereo_ros.errors import BagError, OrstereoError
 
 __all__ = [
     'BagJob', 'BagResult', 'FleetOptions', 'evaluate_epe', 'merge_parts', 'plan_windows',
-    'result_of', 'run_fleet', 'summary_table', 'write_summary',
+    'result_of', 'run_fleet', 'start_local_ray', 'summary_table', 'write_summary',
 ]
 
 PID_FILE_SUFFIX = '.pid'
-_HOLD_SECONDS = 60.0  # the pid hook's pause on a first attempt (see FleetOptions.pid_dir)
+HOLD_FILE_SUFFIX = '.hold'
+_HOLD_SECONDS = 60.0  # the pid hook's pause (see FleetOptions.pid_dir)
 
 
 @dataclass(frozen=True)
@@ -62,8 +64,9 @@ class FleetOptions:
     window_seconds: float | None = None  # split each bag into windows of this length
     overwrite: bool = False
     progress: bool = True
-    # Test hook: each task writes '<pid_dir>/<task>.pid' (its worker's pid) at its first frame
-    # and, on its first attempt, waits there, so that a test can kill the worker mid-task.
+    # Test hook: each task ('bag<i>', or 'bag<i>-w<j>' for a window) writes its worker's pid
+    # to '<pid_dir>/<task>.pid' at its first frame, and waits there while '<task>.hold' exists
+    # (taking it away first), so that a test can kill the worker mid-task.
     pid_dir: Path | None = None
 
 
@@ -89,6 +92,8 @@ class BagResult:
     error: str | None = None
     windows: int = 1
     seconds: float = 0.0       # wall time of the bag's tasks (and merge)
+    workers: list[int] = field(default_factory=list)  # pids of the Ray workers (--ray)
+    engine_builds: int = 0     # engines its tasks built (0: the workers' engines reused)
 
     @property
     def failed(self) -> bool:
@@ -160,12 +165,19 @@ def plan_windows(bag: Path, seconds: float | None, topics: dict[str, str | None]
         BagError: the bag cannot be opened or holds no stereo pair.
     """
     with BagReader(bag, on_error='stop') as reader:
-        stereo = find_stereo_topics(reader.topics, source=str(bag), **(topics or {}))
+        try:
+            stereo = find_stereo_topics(reader.topics, source=str(bag), **(topics or {}))
+        except BagError as err:
+            if not reader.damage:
+                raise
+            msg = (f'{reader.damage[0]}; the part before the damage holds no usable stereo '
+                   f'pair ({len(reader.topics)} topics)')
+            raise BagError(msg) from err
         frames = min(reader.topics[stereo.left_image].message_count,
                      reader.topics[stereo.right_image].message_count)
         if not seconds or seconds <= 0:
             return frames, None
-        first, last = reader.time_range
+        first, last = reader.time_range()
     step = max(round(seconds * 1e9), 1)
     count = (last - first) // step + 1
     if count <= 1:
@@ -221,16 +233,18 @@ def _materialize_weights(data: bytes) -> Path:
     return path
 
 
-def _engine(options: ProcessOptions, weights: bytes | None) -> Any:
-    """This worker's engine for `options` (built on first use, then reused)."""
+def _engine(options: ProcessOptions, weights: bytes | None) -> tuple[Any, bool]:
+    """This worker's engine for `options` (built on first use, then reused), and whether this
+    call built it."""
     if weights is not None:
         options = ProcessOptions(**{**options.__dict__, 'backend_options': {
             **options.backend_options, 'weights': str(_materialize_weights(weights))}})
     key = json.dumps([options.backend, options.max_disparity, options.backend_options],
                      sort_keys=True, default=str)
-    if key not in _ENGINES:
+    built = key not in _ENGINES
+    if built:
         _ENGINES[key] = make_backend(options)
-    return _ENGINES[key]
+    return _ENGINES[key], built
 
 
 def _remove_temporaries(path: Path) -> None:
@@ -251,9 +265,10 @@ def _run_task(name: str, input_bag: Path, output: Path, window: tuple[int, int] 
     An OrstereoError (a damaged or unusable bag) is returned as {'error': ...}: it would fail
     again. Anything else raises, and Ray retries the task.
     """
-    # A retry starts from nothing: the previous attempt's unfinished output goes.
+    # A retry starts from nothing: what an earlier attempt left goes (the driver removed any
+    # output it did not mean to redo, so one here is an earlier attempt's).
     _remove_temporaries(output)
-    if output_state(output) is OutputState.INCOMPLETE:
+    if output_state(output) in (OutputState.INCOMPLETE, OutputState.COMPLETE):
         remove_output(output)
     if progress is not None:
         progress.reset.remote(name)
@@ -267,27 +282,29 @@ def _run_task(name: str, input_bag: Path, output: Path, window: tuple[int, int] 
             progress.add.remote(name, 1)
 
     start = time.perf_counter()
+    worker = {'pid': os.getpid(), 'built': False}
     try:
-        backend = _engine(options, weights)
+        backend, worker['built'] = _engine(options, weights)
         summary = process_bag(input_bag, output, options, backend=backend, topics=topics,
                               log=lambda text: None, window=window, on_frame=on_frame)
     except OrstereoError as err:
         return {'error': str(err), 'frames': 0, 'failures': 0, 'seconds': [],
-                'wall': time.perf_counter() - start}
+                'wall': time.perf_counter() - start, **worker}
     epe = evaluate_epe(output, input_bag) if evaluate and summary.frames else None
     return {'error': '; '.join(summary.errors) or None, 'frames': summary.frames,
             'failures': summary.failures, 'seconds': summary.seconds, 'epe': epe,
-            'wall': time.perf_counter() - start}
+            'wall': time.perf_counter() - start, **worker}
 
 
 def _announce_pid(pid_dir: Path, name: str) -> None:
-    """Test hook: write this worker's pid; on the first attempt, wait to be killed."""
-    path = pid_dir / f'{name}{PID_FILE_SUFFIX}'
-    first_attempt = not path.exists()
+    """Test hook: write this worker's pid to '<name>.pid'; when '<name>.hold' exists, take it
+    away and wait (to be killed)."""
     tmp = pid_dir / f'{name}.{os.getpid()}.tmp'
     tmp.write_text(str(os.getpid()))
-    os.replace(tmp, path)
-    if first_attempt:
+    os.replace(tmp, pid_dir / f'{name}{PID_FILE_SUFFIX}')
+    hold = pid_dir / f'{name}{HOLD_FILE_SUFFIX}'
+    if hold.exists():
+        hold.unlink(missing_ok=True)
         time.sleep(_HOLD_SECONDS)
 
 
@@ -319,20 +336,36 @@ class _BagRun:
     started: float = 0.0
 
 
-@contextlib.contextmanager
-def _ray_session(address: str | None) -> Any:
-    """Join `address`, or start a local Ray on this machine's CPUs (localhost only, no
-    dashboard, no usage stats); a Ray this process already runs is used and left running."""
+def start_local_ray(num_cpus: int | None = None) -> Any:
+    """Start a Ray on this machine only and return the `ray` module: every server on
+    127.0.0.1, no dashboard, no usage stats; num_cpus defaults to os.cpu_count().
+
+    Ray listens on the host's address unless it runs as a single-machine (Windows/macOS
+    style) Ray; RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 asks for that, and Ray reads it when it
+    is first imported, so call this before anything else imports ray.
+    """
+    os.environ['RAY_USAGE_STATS_ENABLED'] = '0'
+    os.environ['RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER'] = '0'
     import ray
 
-    if ray.is_initialized():
-        yield ray
+    ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+             _node_ip_address='127.0.0.1', logging_level='WARNING', log_to_driver=False)
+    return ray
+
+
+@contextlib.contextmanager
+def _ray_session(address: str | None) -> Any:
+    """Join `address`, or start a local Ray (start_local_ray) and shut it down at the end; a
+    Ray this process already runs is used and left running."""
+    if 'ray' in sys.modules and sys.modules['ray'].is_initialized():
+        yield sys.modules['ray']
         return
-    os.environ['RAY_USAGE_STATS_ENABLED'] = '0'
     if address is None:
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False,
-                 _node_ip_address='127.0.0.1', logging_level='WARNING', log_to_driver=False)
+        ray = start_local_ray()
     else:
+        os.environ['RAY_USAGE_STATS_ENABLED'] = '0'
+        import ray
+
         ray.init(address=address, logging_level='WARNING', log_to_driver=False)
     try:
         yield ray
@@ -473,7 +506,9 @@ def _finish(run: _BagRun, options: ProcessOptions) -> None:
     result = BagResult(job.input, job.output, 'done', frames, failures,
                        sum(seconds) / len(seconds) if seconds else None,
                        results[0].get('epe') if run.windows is None else None,
-                       '; '.join(errors) or None, len(results))
+                       '; '.join(errors) or None, len(results),
+                       workers=sorted({r['pid'] for r in results if 'pid' in r}),
+                       engine_builds=sum(bool(r.get('built')) for r in results))
     if run.windows is not None:
         parts_dir = run.parts[0].parent
         if crashed or any(not p.is_file() for p in run.parts):

@@ -29,7 +29,8 @@ class ShutdownSignals:
         self.hasten = threading.Event()
         self.received: list[str] = []
         self.interruptible = False
-        self._previous = {sig: signal.signal(sig, self._on_signal) for sig in _SIGNALS}
+        for sig in _SIGNALS:
+            signal.signal(sig, self._on_signal)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.received.append(signal.Signals(signum).name)
@@ -40,7 +41,7 @@ class ShutdownSignals:
         if self.interruptible:
             raise KeyboardInterrupt
 
-    def restore(self) -> None:
-        """Put the previous handlers back."""
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
+    def ignore_further(self) -> None:
+        """Ignore SIGINT and SIGTERM from now on (a process on its way out)."""
+        for sig in _SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)

@@ -228,7 +228,9 @@ def test_a_rerun_with_default_outputs_skips_its_own_earlier_outputs(tmp_path, ca
     captured = capsys.readouterr()
     assert f'skipping {flights / "a_depth"}: it is an output of process_bag' in captured.err
     assert f'skipping {flights / "b_depth.mcap"}: it is an output of process_bag' in captured.err
-    assert status == 1 and 'refusing to overwrite' in captured.err  # the outputs stay as were
+    # The complete outputs are not redone (README "Bags", resume); they stay as they were.
+    assert status == 0 and f'skipping {flights / "a"}: {flights / "a_depth"} is complete' in \
+        captured.err
     assert sorted(p.name for p in flights.iterdir()) == ['a', 'a_depth', 'b.mcap',
                                                          'b_depth.mcap']
     # Only earlier outputs: nothing to do.

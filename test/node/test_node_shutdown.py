@@ -15,6 +15,9 @@ from test.node.test_stereo_node_main import NodeProcess
 ROS_DOMAIN_ID = 53
 # The shipped network with 32 RRU iterations: several seconds per 160x120 set on a 2-core CPU.
 SLOW = ('-p', 'backend:=orstereo', '-p', 'device:=cpu', '-p', 'rru_iterations:=[32, 32]')
+# Slower still (tens of seconds), so that the set is surely in flight when the second signal
+# comes, however idle the machine: the test does not wait for it.
+SLOWER = ('-p', 'backend:=orstereo', '-p', 'device:=cpu', '-p', 'rru_iterations:=[64, 64]')
 
 
 def _values(peer: Peer, name: str) -> dict[str, str] | None:
@@ -26,15 +29,16 @@ def _values(peer: Peer, name: str) -> dict[str, str] | None:
     return None
 
 
-def _start_inference(ros, ns: str) -> tuple[NodeProcess, Peer, set[int]]:
+def _start_inference(ros, ns: str, slow: tuple[str, ...] = SLOW,
+                     size: tuple[int, int] = (120, 160)) -> tuple[NodeProcess, Peer, set[int]]:
     """The node in a subprocess with one set in its engine; returns the stamps sent."""
-    node = NodeProcess(ns, *SLOW, domain=ROS_DOMAIN_ID)
+    node = NodeProcess(ns, *slow, domain=ROS_DOMAIN_ID)
     peer = ros.peer(ns)
     node.wait_ready()
     peer.listen('disparity')
     wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
                20.0, 'lazy node subscribed')
-    msgs = pair_messages(rendered(6, 120, 160))
+    msgs = pair_messages(rendered(6, *size))
     name = f'{ns}/stereo_node: stereo'
     sent = set()
     for _ in range(10):  # the node may match the peer's writers after the peer matched
@@ -74,7 +78,7 @@ def test_sigint_during_inference_publishes_the_set_in_flight_then_exits_0(ros):
 @pytest.mark.parametrize('second', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_a_second_signal_during_inference_exits_0_at_once_without_the_set(ros, second):
     ns = fresh_namespace()
-    node, peer, _ = _start_inference(ros, ns)
+    node, peer, _ = _start_inference(ros, ns, SLOWER, (480, 640))
     try:
         node.proc.send_signal(signal.SIGINT)
         time.sleep(0.3)

@@ -1,0 +1,211 @@
+"""process_bag --ray on a local Ray with 2 CPUs: the in-process outputs, windows merged in time
+order, a killed worker retried, and a rerun that resumes."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from orstereo_ros import make_sample_bag, process_bag
+from orstereo_ros.bag.fleet import start_local_ray
+from orstereo_ros.bag.process import OUTPUT_KEY, STATUS_KEY, OutputState, output_state
+from orstereo_ros.bag.reader import BagReader
+from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter
+
+ARGS = ['--backend', 'sgbm', '--max-disparity', '16', '--no-progress']
+
+
+@pytest.fixture(scope='module', autouse=True)
+def local_ray():
+    """One local Ray with 2 CPUs for the module (process_bag uses it and leaves it running)."""
+    ray = start_local_ray(num_cpus=2)
+    assert {node['NodeManagerAddress'] for node in ray.nodes()} == {'127.0.0.1'}
+    yield
+    ray.shutdown()
+
+
+def _sample(path: Path, frames: int = 3, seed: int = 0) -> Path:
+    assert make_sample_bag.main([str(path), '--synthetic', '--size', '96x64', '--frames',
+                                 str(frames), '--max-disparity', '12', '--seed', str(seed)]) == 0
+    return path
+
+
+def _payloads(bag: Path) -> dict[str, list[bytes]]:
+    """{topic: serialized payloads in log-time order}."""
+    out: dict[str, list[bytes]] = {}
+    with BagReader(bag) as reader:
+        for item in reader.messages(decode=False):
+            out.setdefault(item.topic, []).append(bytes(item.data))
+    return out
+
+
+def _stamps(bag: Path, topic: str) -> list[int]:
+    with BagReader(bag) as reader:
+        return [int(m.msg.header.stamp.sec) * 1_000_000_000 + int(m.msg.header.stamp.nanosec)
+                for m in reader.messages(topic)]
+
+
+def _leftovers(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if TEMPORARY_MARK in p.name)
+
+
+def _kill_worker(pid_file: Path, killed: list[int], times: int = 1) -> None:
+    """SIGKILL the worker that writes `pid_file`, `times` times (each time a new pid)."""
+    deadline = time.monotonic() + 60
+    while len(killed) < times and time.monotonic() < deadline:
+        try:
+            pid = int(pid_file.read_text())
+        except (FileNotFoundError, ValueError):
+            pid = 0
+        if pid and pid not in killed:
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+        time.sleep(0.05)
+
+
+def test_two_good_bags_match_the_in_process_outputs_and_a_truncated_one_is_reported(tmp_path):
+    flights = tmp_path / 'flights'
+    _sample(flights / 'a', seed=1)
+    _sample(flights / 'b', seed=2)
+    bad = _sample(flights / 'c.mcap', seed=3)
+    bad.write_bytes(bad.read_bytes()[:bad.stat().st_size // 3])
+    ref = tmp_path / 'ref'
+    assert process_bag.main([str(flights / 'a'), str(flights / 'b'), '-o', str(ref), *ARGS]) == 0
+    out, summary = tmp_path / 'out', tmp_path / 'summary.json'
+    status = process_bag.main([str(flights), '--out', str(out), '--ray', '--summary',
+                               str(summary), *ARGS])
+    assert status == 1
+    for name in ('a_depth', 'b_depth'):
+        got, want = _payloads(out / name), _payloads(ref / name)
+        assert sorted(got) == sorted(want)
+        assert '/stereo/disparity' in got and len(got['/stereo/disparity']) == 3
+        for topic in want:
+            assert got[topic] == want[topic], topic
+        assert output_state(out / name) is OutputState.COMPLETE
+    bags = {Path(b['input']).name: b for b in json.loads(summary.read_text())['bags']}
+    assert bags['a']['status'] == bags['b']['status'] == 'done'
+    assert bags['a']['frames'] == 3 and bags['a']['error'] is None and bags['a']['epe'] > 0
+    assert bags['c.mcap']['status'] == 'failed'
+    assert f'{bad}: truncated' in bags['c.mcap']['error']
+    assert 'byte offset' in bags['c.mcap']['error']
+    assert output_state(out / 'c_depth.mcap') is OutputState.MISSING
+    # Each worker built its engine once and reused it for the bags after.
+    workers = {pid for b in bags.values() for pid in b['workers']}
+    assert sum(b['engine_builds'] for b in bags.values()) <= len(workers) <= 2
+    assert _leftovers(out) == []
+
+
+def test_a_long_bag_split_into_windows_comes_back_in_order_without_gaps_or_repeats(tmp_path):
+    bag = _sample(tmp_path / 'long', frames=12, seed=4)
+    ref = tmp_path / 'ref_depth'
+    assert process_bag.main([str(bag), '-o', str(ref), *ARGS]) == 0
+    out, summary = tmp_path / 'out_depth', tmp_path / 'summary.json'
+    assert process_bag.main([str(bag), '--out', str(out), '--ray', '--window-seconds', '0.3',
+                             '--summary', str(summary), *ARGS]) == 0
+    (entry,) = json.loads(summary.read_text())['bags']
+    assert entry['windows'] == 4 and entry['frames'] == 12
+    left = _stamps(bag, '/stereo/left/image_rect')
+    for topic in ('/stereo/disparity', '/stereo/points2', '/stereo/depth/image_rect'):
+        assert _stamps(out, topic) == left, topic
+    assert _payloads(out) == _payloads(ref)
+    assert output_state(out) is OutputState.COMPLETE
+    assert _leftovers(tmp_path) == []
+
+
+def test_a_worker_killed_mid_task_is_retried_and_the_output_is_complete(tmp_path):
+    bag = _sample(tmp_path / 'k', frames=3, seed=5)
+    ref = tmp_path / 'ref_depth'
+    assert process_bag.main([str(bag), '-o', str(ref), *ARGS]) == 0
+    pids = tmp_path / 'pids'
+    pids.mkdir()
+    (pids / 'bag0.hold').touch()  # the first attempt waits at its first frame
+    killed: list[int] = []
+    killer = threading.Thread(target=_kill_worker, args=(pids / 'bag0.pid', killed),
+                              daemon=True)
+    killer.start()
+    out = tmp_path / 'out_depth'
+    status = process_bag.main([str(bag), '--out', str(out), '--ray', '--retries', '2',
+                               '--pid-dir', str(pids), *ARGS])
+    killer.join(timeout=5)
+    assert killed, 'the task never announced its worker'
+    assert status == 0
+    assert int((pids / 'bag0.pid').read_text()) != killed[0]  # a new worker ran the retry
+    assert output_state(out) is OutputState.COMPLETE
+    assert _payloads(out) == _payloads(ref)
+    assert _leftovers(tmp_path) == []
+
+
+def test_a_rerun_skips_finished_bags_and_completes_unfinished_ones(tmp_path, capsys):
+    flights = tmp_path / 'flights'
+    for i, name in enumerate('abc'):
+        _sample(flights / name, seed=10 + i)
+    out, summary = tmp_path / 'out', tmp_path / 'summary.json'
+    assert process_bag.main([str(flights), '--out', str(out), '--ray', *ARGS]) == 0
+    kept = (out / 'a_depth' / 'a_depth_0.mcap').stat()
+    reference = {name: _payloads(out / f'{name}_depth') for name in 'bc'}
+    # b's output is lost; c's is an unfinished one (marked partial, no frames).
+    shutil.rmtree(out / 'b_depth')
+    shutil.rmtree(out / 'c_depth')
+    with BagWriter(out / 'c_depth', custom_data={OUTPUT_KEY: 'process_bag',
+                                                STATUS_KEY: 'partial'}):
+        pass
+    assert output_state(out / 'c_depth') is OutputState.INCOMPLETE
+    capsys.readouterr()
+    assert process_bag.main([str(flights), '--out', str(out), '--ray', '--summary',
+                             str(summary), *ARGS]) == 0
+    assert 'skipping' in capsys.readouterr().err
+    bags = {Path(b['input']).name: b for b in json.loads(summary.read_text())['bags']}
+    assert [bags[n]['status'] for n in 'abc'] == ['skipped', 'done', 'done']
+    again = (out / 'a_depth' / 'a_depth_0.mcap').stat()
+    assert (again.st_ino, again.st_mtime_ns) == (kept.st_ino, kept.st_mtime_ns)
+    for name in 'bc':
+        assert output_state(out / f'{name}_depth') is OutputState.COMPLETE
+        assert _payloads(out / f'{name}_depth') == reference[name]
+    # The in-process path resumes the same way: everything is complete now.
+    assert process_bag.main([str(flights), '--out', str(out), '--summary', str(summary),
+                             *ARGS]) == 0
+    bags = json.loads(summary.read_text())['bags']
+    assert [b['status'] for b in bags] == ['skipped'] * 3
+
+
+def test_the_learned_backend_on_ray_gives_the_in_process_outputs_with_as_many_threads(tmp_path):
+    # Ray gives a task's worker --cpus-per-task threads (OMP_NUM_THREADS); torch's float sums
+    # depend on the thread count, so the in-process run gets the same 2 threads here.
+    bag = _sample(tmp_path / 'learned', frames=2, seed=6)
+    args = ['--backend', 'orstereo', '--max-disparity', '16', '--no-progress']
+    ref, out = tmp_path / 'ref_depth', tmp_path / 'out_depth'
+    assert process_bag.main([str(bag), '-o', str(ref), *args]) == 0
+    assert process_bag.main([str(bag), '--out', str(out), '--ray', '--cpus-per-task', '2',
+                             *args]) == 0
+    assert _payloads(out) == _payloads(ref)
+
+
+def test_a_task_that_dies_on_every_attempt_is_reported_and_the_other_bags_complete(tmp_path):
+    flights = tmp_path / 'flights'
+    _sample(flights / 'a', seed=7)
+    _sample(flights / 'b', seed=8)
+    pids = tmp_path / 'pids'
+    pids.mkdir()
+    (pids / 'bag0.hold').touch()
+    killed: list[int] = []
+    killer = threading.Thread(target=_kill_worker, args=(pids / 'bag0.pid', killed),
+                              daemon=True)
+    killer.start()
+    out, summary = tmp_path / 'out', tmp_path / 'summary.json'
+    status = process_bag.main([str(flights), '--out', str(out), '--ray', '--retries', '0',
+                               '--pid-dir', str(pids), '--summary', str(summary), *ARGS])
+    killer.join(timeout=5)
+    assert status == 1 and len(killed) == 1
+    bags = {Path(b['input']).name: b for b in json.loads(summary.read_text())['bags']}
+    assert bags['a']['status'] == 'failed' and 'WorkerCrashedError' in bags['a']['error']
+    assert bags['b']['status'] == 'done' and bags['b']['frames'] == 3
+    assert output_state(out / 'a_depth') is OutputState.MISSING  # nothing left behind
+    assert output_state(out / 'b_depth') is OutputState.COMPLETE
+    assert _leftovers(out) == []
