@@ -33,11 +33,12 @@ from orstereo_ros.bag.process import (
     ProcessOptions,
     ProcessSummary,
     copy_topic,
-    find_stereo_topics,
     make_backend,
     output_state,
     process_bag,
+    progress_bar,
     remove_output,
+    stereo_topics_of,
 )
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter
@@ -165,14 +166,7 @@ def plan_windows(bag: Path, seconds: float | None, topics: dict[str, str | None]
         BagError: the bag cannot be opened or holds no stereo pair.
     """
     with BagReader(bag, on_error='stop') as reader:
-        try:
-            stereo = find_stereo_topics(reader.topics, source=str(bag), **(topics or {}))
-        except BagError as err:
-            if not reader.damage:
-                raise
-            msg = (f'{reader.damage[0]}; the part before the damage holds no usable stereo '
-                   f'pair ({len(reader.topics)} topics)')
-            raise BagError(msg) from err
+        stereo = stereo_topics_of(reader, bag, topics)
         frames = min(reader.topics[stereo.left_image].message_count,
                      reader.topics[stereo.right_image].message_count)
         if not seconds or seconds <= 0:
@@ -460,7 +454,7 @@ def _submit_and_wait(ray: Any, runs: list[_BagRun], options: ProcessOptions,
             ref = task.remote(f'bag{b}-w{w}', run.job.input, part, window, task_options,
                               topics, weights_ref, progress, fleet.pid_dir, False)
             refs[ref] = (run, w)
-    bar = _fleet_bar(sum(r.expected for r in runs), len(runs), fleet.progress)
+    bar = progress_bar(sum(r.expected for r in runs), f'{len(runs)} bags', fleet.progress)
     done_bags = failed_bags = 0
     try:
         waiting = list(refs)
@@ -529,22 +523,4 @@ def _finish(run: _BagRun, options: ProcessOptions) -> None:
     run.result = result
 
 
-class _NoBar:
-    n = 0
 
-    def set_postfix_str(self, text: str) -> None:
-        pass
-
-    def refresh(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _fleet_bar(total: int, bags: int, enabled: bool) -> Any:
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=f'{bags} bags', unit='frame', dynamic_ncols=True)

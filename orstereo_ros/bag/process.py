@@ -496,6 +496,19 @@ def copy_topic(writer: BagWriter, info: TopicInfo) -> None:
                      topic_type_hash=info.type_hash or None)
 
 
+
+def stereo_topics_of(reader: BagReader, path: str | Path, topics: dict[str, str] | None = None
+                     ) -> StereoTopics:
+    """The stereo topics of an open bag; a damaged bag without them names its damage."""
+    try:
+        return find_stereo_topics(reader.topics, source=str(path), **(topics or {}))
+    except BagError as err:
+        if not reader.damage:
+            raise
+        msg = (f'{reader.damage[0]}; the part before the damage holds no usable stereo '
+               f'pair ({len(reader.topics)} topics)')
+        raise BagError(msg) from err
+
 def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLike[str],
                 options: ProcessOptions | None = None, *, backend: Any = None,
                 topics: dict[str, str | None] | None = None,
@@ -532,15 +545,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
     options = options or ProcessOptions()
     summary = ProcessSummary(Path(input_path), Path(output_path))
     with BagReader(input_path, on_error='stop') as reader:
-        try:
-            stereo = find_stereo_topics(reader.topics, source=str(input_path),
-                                        **(topics or {}))
-        except BagError as err:
-            if not reader.damage:
-                raise
-            msg = (f'{reader.damage[0]}; the part before the damage holds no usable stereo '
-                   f'pair ({len(reader.topics)} topics)')
-            raise BagError(msg) from err
+        stereo = stereo_topics_of(reader, input_path, topics)
         if backend is None:
             backend = make_backend(options)
         all_topics = reader.topics
@@ -556,16 +561,16 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
         pairer = FramePairer(stereo, slop_ns=options.slop_ns)
         read_topics = set(copied) | set(stereo[:4])
         marker = {OUTPUT_KEY: 'process_bag', STATUS_KEY: 'partial',
-                  INPUT_KEY: str(input_path)}
+                  INPUT_KEY: str(input_path), FRAMES_KEY: '0'}
         inside = _Window(window)
         decode_errors: list[BagError] = []
         with BagWriter(output_path, compression=options.compression,
                        metadata_yaml=options.metadata_yaml, custom_data=marker) as writer:
-            bar: Any = _NoBar()
+            bar: Any = None  # made inside the try, so a signal there is labelled 'interrupted'
             try:
                 for name in copied:
                     copy_topic(writer, all_topics[name])
-                bar = _progress(min(counts) if window is None else None,
+                bar = progress_bar(min(counts) if window is None else None,
                                 str(summary.input.name), options.progress)
                 if on_frame is not None:
                     bar = _Tee(bar, on_frame)
@@ -596,8 +601,9 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 writer.custom_data[STATUS_KEY] = 'interrupted'
                 raise
             finally:
-                bar.close()
                 writer.custom_data[FRAMES_KEY] = str(summary.frames)
+                if bar is not None:
+                    bar.close()
             _add_failures(summary, pairer, decode_errors, reader.errors, inside)
             writer.custom_data[FAILURES_KEY] = str(summary.failures)
     return summary
@@ -676,19 +682,12 @@ def _process(backend: Any, frame: Frame, options: ProcessOptions, stereo: Stereo
             writer.write(stereo.output(name), msg, frame.stamp_ns)
         summary.seconds.append(time.perf_counter() - start)
         summary.frames += 1
+        # The marker counts what the bag holds at every moment a signal can stop it.
+        writer.custom_data[FRAMES_KEY] = str(summary.frames)
 
 
-class _NoBar:
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(total: int, name: str, enabled: bool) -> Any:
-    if not enabled:
-        return _NoBar()
+def progress_bar(total: int | None, name: str, enabled: bool) -> Any:
+    """A tqdm bar over frames; a disabled (silent, no-op) one unless `enabled`."""
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=name, unit='frame', dynamic_ncols=True)
+    return tqdm(total=total, desc=name, unit='frame', dynamic_ncols=True, disable=not enabled)
