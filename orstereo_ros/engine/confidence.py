@@ -17,8 +17,8 @@ import numpy as np
 
 from orstereo_ros.engine.result import StereoResult
 
-__all__ = ['ConfidenceScales', 'combine', 'confidence_of', 'gradient_texture',
-           'lr_factor', 'photometric_factor', 'update_factor']
+__all__ = ['ConfidenceScales', 'combine', 'confidence_of', 'lr_factor', 'photometric_factor',
+           'update_factor']
 
 EPS = 1e-6
 
@@ -29,7 +29,6 @@ class ConfidenceScales:
     lr_px = 1.0
     update_px = 0.25
     photometric = 0.04
-    texture = 0.02
 
 
 def lr_factor(difference: np.ndarray, scale: float = ConfidenceScales.lr_px) -> np.ndarray:
@@ -48,22 +47,6 @@ def photometric_factor(residual: np.ndarray, scale: float = ConfidenceScales.pho
                        ) -> np.ndarray:
     """Window-mean |left - warped right| (intensity in [0, 1]) -> factor in [0, 1]."""
     return np.exp(-np.abs(np.asarray(residual, np.float32)) / scale).astype(np.float32)
-
-
-def gradient_texture(gray: np.ndarray, scale: float = ConfidenceScales.texture) -> np.ndarray:
-    """Horizontal texture of a grey image in [0, 1] (5x5 mean |dI/dx|): matching needs it."""
-    g = np.asarray(gray, np.float32)
-    if g.max(initial=0.0) > 1.0:
-        g = g / 255.0
-    dx = np.zeros_like(g)
-    dx[:, 1:-1] = 0.5 * np.abs(g[:, 2:] - g[:, :-2])
-    k = 5
-    pad = np.pad(dx, k // 2, mode='edge')
-    c = np.cumsum(np.cumsum(pad, axis=0), axis=1)
-    c = np.pad(c, ((1, 0), (1, 0)))
-    h, w = g.shape
-    mean = (c[k:k + h, k:k + w] - c[:h, k:k + w] - c[k:k + h, :w] + c[:h, :w]) / (k * k)
-    return (mean / (mean + scale)).astype(np.float32)
 
 
 def combine(*factors: np.ndarray | None) -> np.ndarray:
