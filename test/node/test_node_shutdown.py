@@ -78,7 +78,7 @@ def test_sigint_during_inference_publishes_the_set_in_flight_then_exits_0(ros):
 @pytest.mark.parametrize('second', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_a_second_signal_during_inference_exits_0_at_once_without_the_set(ros, second):
     ns = fresh_namespace()
-    node, peer, _ = _start_inference(ros, ns, SLOWER, (480, 640))
+    node, peer, _ = _start_inference(ros, ns, SLOWER, (240, 320))  # under 300 KB: best-effort safe
     try:
         node.proc.send_signal(signal.SIGINT)
         time.sleep(0.3)
