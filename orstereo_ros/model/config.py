@@ -20,6 +20,9 @@ class ModelConfig:
         bde_groups: groups of the group-wise correlation volume.
         bde_channels: channels of the 3-D aggregation convolutions.
         bme_channels: channels of the occlusion encoder-decoder.
+        rru_level: feature level of the RRU: 1 (1/2, the paper's; its residual reaches full
+            resolution by x2 convex upsampling) or 2 (1/4, as RAFT-Stereo; a learned x4 convex
+            upsampling, a quarter of the GRU's cost). corr_levels must be >= rru_level.
         hidden_dim: ConvGRU hidden state channels.
         context_dim: constant context channels.
         motion_dim: channels of the motion features (correlation, D, S_O) fed to the GRU.
@@ -40,6 +43,7 @@ class ModelConfig:
     bde_groups: int = 8
     bde_channels: int = 16
     bme_channels: int = 32
+    rru_level: int = 1
     hidden_dim: int = 32
     context_dim: int = 16
     motion_dim: int = 32
@@ -62,8 +66,12 @@ class ModelConfig:
         if base_channels % self.bde_groups:
             raise ConfigError(f'fe_channels[{self.bde_level}]={base_channels} must divide into '
                               f'bde_groups={self.bde_groups}')
-        if not set(self.corr_levels) <= {1, 2, 3, 4} or not self.corr_levels:
-            raise ConfigError(f'corr_levels must be a subset of 1..4, got {self.corr_levels}')
+        if self.rru_level not in (1, 2):
+            raise ConfigError(f'rru_level must be 1 or 2, got {self.rru_level}')
+        allowed = set(range(self.rru_level, 5))
+        if not set(self.corr_levels) <= allowed or not self.corr_levels:
+            raise ConfigError(f'corr_levels must be a subset of {self.rru_level}..4 (rru_level '
+                              f'{self.rru_level}), got {self.corr_levels}')
         if self.corr_radius < 1:
             raise ConfigError(f'corr_radius must be >= 1, got {self.corr_radius}')
 

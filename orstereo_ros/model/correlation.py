@@ -29,14 +29,16 @@ class CorrelationLookup:
     Args:
         left_feats, right_feats: lists indexed by level (0..4) of (B, C, H/2^i, W/2^i);
             right_feats are already pre-warped by the initial disparity.
-        levels: pyramid levels to correlate (subset of 1..4).
+        levels: pyramid levels to correlate (subset of base_level..4).
         radius: taps either side at every level.
+        base_level: the level of the residual passed to each call (the RRU's level).
     """
 
     def __init__(self, left_feats: list[torch.Tensor], right_feats: list[torch.Tensor],
-                 levels: tuple[int, ...], radius: int) -> None:
+                 levels: tuple[int, ...], radius: int, base_level: int = 1) -> None:
         self.levels = levels
         self.radius = radius
+        self.base_level = base_level
         # Normalise features once, so correlation is scale-free.
         self.left = {i: F.normalize(left_feats[i], dim=1) for i in levels}
         self.right = {i: F.normalize(right_feats[i], dim=1) for i in levels}
@@ -46,12 +48,12 @@ class CorrelationLookup:
         return len(self.levels) * (2 * self.radius + 1)
 
     def __call__(self, disp1: torch.Tensor) -> torch.Tensor:
-        """disp1: (B, 1, H/2, W/2) residual in level-1 pixels -> (B, L*(2r+1), H/2, W/2)."""
+        """disp1: (B, 1, h, w) residual in base-level pixels -> (B, L*(2r+1), h, w)."""
         size1 = disp1.shape[-2:]
         out = []
         for i in self.levels:
-            f = 2 ** (i - 1)
-            if i == 1:
+            f = 2 ** (i - self.base_level)
+            if i == self.base_level:
                 d = disp1
             else:
                 d = F.interpolate(disp1, size=self.left[i].shape[-2:], mode='bilinear',
@@ -59,7 +61,7 @@ class CorrelationLookup:
             warped, _ = warp_by_disparity(self.right[i], d)
             # Scaled so a perfect match gives ~1 regardless of channel count.
             corr = correlation_1d(self.left[i], warped, self.radius) * self.left[i].shape[1]
-            if i != 1:
+            if i != self.base_level:
                 corr = F.interpolate(corr, size=size1, mode='bilinear', align_corners=False)
             out.append(corr)
         return torch.cat(out, dim=1)

@@ -23,7 +23,7 @@ from orstereo_ros.model.update import (
     RecurrentResidualUpdater,
     apply_disparity_residual,
     apply_occlusion_residual,
-    convex_upsample_x2,
+    convex_upsample,
 )
 from orstereo_ros.model.warp import warp_by_disparity
 
@@ -38,8 +38,9 @@ class ORStereoOutput:
         disparity: (B, 1, H, W) final D after NLR, level-0 pixels.
         occlusion_logits: (B, 2, H, W) final occlusion logits (channel 1 = occluded).
         disparity_rru: (B, 1, H, W) D0 before NLR.
-        d1_iterations: per RRU iteration, (B, 1, H/2, W/2) total disparity, level-1 pixels.
-        o1_iterations: per RRU iteration, (B, 2, H/2, W/2) occlusion logits.
+        d1_iterations: per RRU iteration, (B, 1, H/2, W/2) total disparity, level-1 pixels
+            (at H/4, level-2 pixels, with ModelConfig.rru_level 2).
+        o1_iterations: per RRU iteration, occlusion logits at the RRU's level.
         d4: (B, 1, H/16, W/16) BDE disparity, level-4 pixels (phase 1 only, else None); at
             the base level (H/8, level-3 pixels) with ModelConfig.bde_level 3.
         o4: (B, 2, H/16, W/16) BME occlusion logits (phase 1 only, else None); ditto.
@@ -81,10 +82,12 @@ class ORStereo(nn.Module):
         # D is fed to the BME as D / 16 at level 4 (as trained so far), D / 32 at level 3.
         self.bme = BaseOcclusionEstimator(c[lv], config.bme_channels, 2.0 ** (8 - lv))
         hc = config.hidden_dim + config.context_dim
-        self.context = nn.Sequential(conv(c[1] + c[2], hc), nn.Conv2d(hc, hc, 3, padding=1))
+        rl = config.rru_level
+        self.context = nn.Sequential(conv(c[rl] + c[rl + 1], hc),
+                                     nn.Conv2d(hc, hc, 3, padding=1))
         corr_channels = len(config.corr_levels) * (2 * config.corr_radius + 1)
         self.rru = RecurrentResidualUpdater(corr_channels, config.hidden_dim, config.context_dim,
-                                            config.motion_dim)
+                                            config.motion_dim, upsample_factor=2 ** rl)
         self.nlr = NormalizedLocalRefinement(config.nlr_channels, config.nlr_eps,
                                              config.nlr_photometric, config.nlr_gated)
 
@@ -114,7 +117,8 @@ class ORStereo(nn.Module):
             fr_warped[i] = warp_by_disparity(fr[i], d_i)[0]
         d_init0 = F.interpolate(d4, size=left.shape[-2:], mode='bilinear',
                                 align_corners=False) * 2.0 ** lv
-        o1 = F.interpolate(o4, size=fl[1].shape[-2:], mode='bilinear', align_corners=False)
+        o1 = F.interpolate(o4, size=fl[self.config.rru_level].shape[-2:], mode='bilinear',
+                           align_corners=False)
         right_warped = warp_by_disparity(right, d_init0)[0] if self.config.nlr_photometric \
             else None
         out = self._update(left, fl, fr_warped, d_init0, o1, iters, right_warped)
@@ -122,27 +126,31 @@ class ORStereo(nn.Module):
         return out
 
     def refine(self, left: torch.Tensor, warped_right: torch.Tensor, d_init: torch.Tensor,
-               occ_prob: torch.Tensor, iters: int = 10) -> ORStereoOutput:
+               occ_prob: torch.Tensor, iters: int) -> ORStereoOutput:
         """Phase 2 on patches: left, right image pre-warped by d_init, d_init (B,1,H,W)
         level-0 pixels, occlusion probability (B,1,H,W). RRU starts from zero residual."""
         self._check(left, warped_right)
         fl, fw = self.fe(left), self.fe(warped_right)
-        o1 = probability_to_logits(F.interpolate(occ_prob, size=fl[1].shape[-2:], mode='area'))
+        size = fl[self.config.rru_level].shape[-2:]
+        o1 = probability_to_logits(F.interpolate(occ_prob, size=size, mode='area'))
         return self._update(left, fl, fw, d_init, o1, iters, warped_right)
 
     def _update(self, left: torch.Tensor, fl: list[torch.Tensor], fr_warped: list[torch.Tensor],
                 d_init0: torch.Tensor, occ: torch.Tensor, iters: int,
                 right_warped: torch.Tensor | None) -> ORStereoOutput:
-        """RRU x iters from zero residual on d_init0, convex upsampling, NLR. right_warped is
-        the right image warped by d_init0 (used by a photometric NLR only)."""
+        """RRU x iters from zero residual on d_init0 (at the RRU's level), convex upsampling,
+        NLR. right_warped is the right image warped by d_init0 (photometric NLR only)."""
+        rl = self.config.rru_level
+        f = 2 ** rl
         corr_fn = CorrelationLookup(fl, fr_warped, self.config.corr_levels,
-                                    self.config.corr_radius)
+                                    self.config.corr_radius, base_level=rl)
         # Context and initial hidden state: computed once (constant reference, as in RAFT).
-        f2_up = F.interpolate(fl[2], size=fl[1].shape[-2:], mode='bilinear', align_corners=False)
-        hidden, context = torch.split(self.context(torch.cat([fl[1], f2_up], dim=1)),
+        coarser = F.interpolate(fl[rl + 1], size=fl[rl].shape[-2:], mode='bilinear',
+                                align_corners=False)
+        hidden, context = torch.split(self.context(torch.cat([fl[rl], coarser], dim=1)),
                                       [self.config.hidden_dim, self.config.context_dim], dim=1)
         hidden, context = torch.tanh(hidden), torch.relu(context)
-        d_init1 = F.avg_pool2d(d_init0, 2) / 2.0
+        d_init1 = F.avg_pool2d(d_init0, f) / f
         residual = torch.zeros_like(d_init1)
         d1_iters, o1_iters = [], []
         for _ in range(iters):
@@ -152,7 +160,7 @@ class ORStereo(nn.Module):
             occ = apply_occlusion_residual(occ, r_o)  # eq. (1)
             d1_iters.append(d_init1 + residual)
             o1_iters.append(occ)
-        up_residual = convex_upsample_x2(residual, self.rru.upsample_mask(hidden))
+        up_residual = convex_upsample(residual, self.rru.upsample_mask(hidden), f)
         d0 = d_init0 + up_residual
         occ0 = F.interpolate(occ, size=left.shape[-2:], mode='bilinear', align_corners=False)
         occ_prob0 = F.softmax(occ0, dim=1)[:, 1:]

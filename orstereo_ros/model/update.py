@@ -57,15 +57,16 @@ class RecurrentResidualUpdater(nn.Module):
     """One RRU step: (H, Ctx, corr, D1, O1) -> (H', R_D, R_O, upsampling mask)."""
 
     def __init__(self, corr_channels: int, hidden_dim: int, context_dim: int,
-                 motion_dim: int) -> None:
+                 motion_dim: int, upsample_factor: int = 2) -> None:
         super().__init__()
+        self.upsample_factor = upsample_factor
         self.encoder = MotionEncoder(corr_channels, motion_dim)
         self.gru = ConvGRU(hidden_dim, motion_dim + context_dim)
         # One trunk for both residual heads: channel 0 -> R_D, channel 1 -> R_O (pre-sigmoid).
         self.heads = nn.Sequential(conv(hidden_dim, hidden_dim), nn.Conv2d(hidden_dim, 2, 3,
                                                                            padding=1))
         self.mask_head = nn.Sequential(conv(hidden_dim, 2 * hidden_dim),
-                                       nn.Conv2d(2 * hidden_dim, 4 * 9, 1))
+                                       nn.Conv2d(2 * hidden_dim, upsample_factor**2 * 9, 1))
 
     def forward(self, hidden: torch.Tensor, context: torch.Tensor, corr: torch.Tensor,
                 disp: torch.Tensor, occ: torch.Tensor
@@ -78,14 +79,21 @@ class RecurrentResidualUpdater(nn.Module):
         return hidden, r_d, r_o
 
     def upsample_mask(self, hidden: torch.Tensor) -> torch.Tensor:
-        """Convex-upsampling weights (B, 36, H, W); scaled as in RAFT to balance gradients."""
+        """Convex-upsampling weights (B, 9 f^2, H, W); scaled as in RAFT to balance gradients."""
         return 0.25 * self.mask_head(hidden)
+
+
+def convex_upsample(disp: torch.Tensor, mask: torch.Tensor, factor: int) -> torch.Tensor:
+    """RAFT convex upsampling by `factor`: (B,1,H,W) disparity in its level's px and
+    (B, 9 factor^2, H, W) weights -> (B,1,fH,fW) in level-0 px."""
+    b, _, h, w = disp.shape
+    f = factor
+    m = F.softmax(mask.view(b, 1, 9, f, f, h, w), dim=2)
+    patches = F.unfold(float(f) * disp, 3, padding=1).view(b, 1, 9, 1, 1, h, w)
+    up = (m * patches).sum(2)  # (B,1,f,f,H,W)
+    return up.permute(0, 1, 4, 2, 5, 3).reshape(b, 1, f * h, f * w)
 
 
 def convex_upsample_x2(disp: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """RAFT convex upsampling by 2: (B,1,H,W) level-1 px, (B,36,H,W) -> (B,1,2H,2W) level-0 px."""
-    b, _, h, w = disp.shape
-    m = F.softmax(mask.view(b, 1, 9, 2, 2, h, w), dim=2)
-    patches = F.unfold(2.0 * disp, 3, padding=1).view(b, 1, 9, 1, 1, h, w)
-    up = (m * patches).sum(2)  # (B,1,2,2,H,W)
-    return up.permute(0, 1, 4, 2, 5, 3).reshape(b, 1, 2 * h, 2 * w)
+    return convex_upsample(disp, mask, 2)

@@ -102,8 +102,9 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         terms['o'] = weights.o * masked_cross_entropy(out.o4, o4_t, ov4)
     n = len(out.d1_iterations)
     if n:
-        d1_t, v1 = downsample_disparity_gt(disp_gt, valid, 2)
-        o1_t, ov1 = occlusion_target(occluded, valid, 2)
+        level = disp_gt.shape[-1] // out.d1_iterations[0].shape[-1]  # 2, or 4 (rru_level 2)
+        d1_t, v1 = downsample_disparity_gt(disp_gt, valid, level)
+        o1_t, ov1 = occlusion_target(occluded, valid, level)
         w1 = _occlusion_weighted(v1, o1_t, weights.occluded_d)
         terms['d1'] = weights.d1 * sum(
             weights.gamma_d ** (n - i + 1) * masked_smooth_l1(d, d1_t, w1)

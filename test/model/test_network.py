@@ -12,6 +12,7 @@ from orstereo_ros.model.refinement import NormalizedLocalRefinement
 from orstereo_ros.model.update import (
     apply_disparity_residual,
     apply_occlusion_residual,
+    convex_upsample,
     convex_upsample_x2,
 )
 from orstereo_ros.model.warp import downsample_disparity_gt, resize_disparity, warp_by_disparity
@@ -115,6 +116,32 @@ def test_convex_upsampling_of_a_constant_doubles_it():
     up = convex_upsample_x2(d, torch.randn(1, 36, 4, 4))
     assert up.shape == (1, 1, 8, 8)
     assert torch.allclose(up[..., 2:-2, 2:-2], torch.full((1, 1, 4, 4), 6.0))
+
+
+def test_convex_upsampling_by_4_of_a_constant_quadruples_it():
+    up = convex_upsample(torch.full((1, 1, 4, 4), 3.0), torch.randn(1, 144, 4, 4), 4)
+    assert up.shape == (1, 1, 16, 16)
+    assert torch.allclose(up[..., 4:-4, 4:-4], torch.full((1, 1, 8, 8), 12.0))
+
+
+def test_rru_at_quarter_resolution_runs_both_modes_and_trains():
+    from orstereo_ros.training.losses import orstereo_loss
+
+    torch.manual_seed(3)
+    net = build_model(ModelConfig(rru_level=2, corr_levels=(2, 3, 4)))
+    left, right = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
+    out = net(left, right, iters=2)
+    assert out.disparity.shape == (1, 1, 64, 96)
+    assert out.d1_iterations[0].shape == (1, 1, 16, 24)
+    gt = torch.full((1, 1, 64, 96), 8.0)
+    valid, occ = torch.ones_like(gt, dtype=torch.bool), torch.zeros_like(gt, dtype=torch.bool)
+    loss, log = orstereo_loss(out, gt, valid, occ)
+    loss.backward()
+    assert net.rru.mask_head[-1].weight.grad is not None and log['d1'] > 0
+    ref = net.refine(left, right, gt, torch.zeros_like(gt), iters=2)
+    assert ref.disparity.shape == (1, 1, 64, 96) and ref.o1_iterations[0].shape[-2:] == (16, 24)
+    with pytest.raises(Exception, match='corr_levels'):
+        ModelConfig(rru_level=2)
 
 
 def test_nlr_residual_follows_scale_and_shift_of_the_input_disparity():
