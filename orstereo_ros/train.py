@@ -23,6 +23,7 @@ from typing import Any  # noqa: E402
 from orstereo_ros.errors import CheckpointError  # noqa: E402
 from orstereo_ros.model.config import MODEL_PROFILES  # noqa: E402
 from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS  # noqa: E402
+from orstereo_ros.synth.render import SCENE_PRESETS  # noqa: E402
 from orstereo_ros.training.data import SampleConfig  # noqa: E402
 from orstereo_ros.training.loop import TrainConfig, Trainer  # noqa: E402
 
@@ -79,6 +80,11 @@ def main(argv: list[str] | None = None) -> None:
                    choices=sorted(PHOTOMETRIC_PRESETS), help='photometric augmentation preset')
     p.add_argument('--max-sgbm-bad2', type=float, default=SampleConfig.max_sgbm_bad2,
                    help='skip pairs where SGBM has more bad-2 (%%) than this (20: textured only)')
+    p.add_argument('--scene', default=SampleConfig.scene, choices=sorted(SCENE_PRESETS),
+                   help='renderer scene preset (detail: thin wires, lattices, fine texture)')
+    p.add_argument('--model-overrides', type=json.loads, default={}, metavar='JSON',
+                   help='ModelConfig fields over the profile, e.g. \'{"rru_level": 2, '
+                        '"corr_levels": [2, 3, 4]}\' (a new run only: they change the weights)')
     p.add_argument('--iters', type=int, default=d.iters, help='RRU iterations (paper: 4)')
     p.add_argument('--lr', type=float, default=d.lr)
     p.add_argument('--max-steps', type=int, default=d.max_steps, help='length of the lr schedule')
@@ -121,7 +127,8 @@ def main(argv: list[str] | None = None) -> None:
                                               sgbm_low_fraction=a.sgbm_low_fraction,
                                               near_gt_fraction=a.near_gt_fraction,
                                               photometric=a.photometric,
-                                              max_sgbm_bad2=a.max_sgbm_bad2),
+                                              max_sgbm_bad2=a.max_sgbm_bad2, scene=a.scene),
+                          model_overrides=dict(a.model_overrides),
                           refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
                           final_l1=a.final_l1, keep_weight=a.keep_weight,
                           keep_threshold=a.keep_threshold,

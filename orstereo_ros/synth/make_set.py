@@ -1,10 +1,11 @@
 """Render a fixed synthetic set in Middlebury 2014 scene format.
 
 `python -m orstereo_ros.synth.make_set --out DIR --count N --height H --width W
---max-disparity D --seed S [--full-range]` writes DIR/synth_SSSSSS/ per pair (seed S + i):
-im0.png, im1.png (RGB), disp0GT.pfm, disp1GT.pfm (float32 px, x_right = x_left - d),
-mask0nocc.png (255 = non-occluded, 128 = occluded or out of view, 0 = no GT; Middlebury
-convention) and calib.txt (a plausible camera: f = 0.8 * width px, baseline 100 mm, doffs 0).
+--max-disparity D --seed S [--scene default|detail] [--full-range]` writes
+DIR/synth_SSSSSS/ per pair (seed S + i): im0.png, im1.png (RGB), disp0GT.pfm, disp1GT.pfm
+(float32 px, x_right = x_left - d), mask0nocc.png (255 = non-occluded, 128 = occluded or out
+of view, 0 = no GT; Middlebury convention) and calib.txt (a plausible camera: f = 0.8 * width
+px, baseline 100 mm, doffs 0). --scene picks a scene preset of synth.render.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from tqdm import tqdm
 from orstereo_ros.errors import ConfigError, InputError
 from orstereo_ros.pfm import write_pfm
 from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
-from orstereo_ros.synth.render import RenderConfig, SyntheticPair, render_pair
+from orstereo_ros.synth.render import SCENE_PRESETS, SyntheticPair, render_pair, scene_config
 
 
 def calib_text(width: int, height: int, max_disparity: float) -> str:
@@ -61,6 +62,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--photometric', default='full', choices=sorted(PHOTOMETRIC_PRESETS),
                     help="photometric differences: 'full' (training ranges), 'mild' (a "
                          "well-calibrated rig) or 'none' (clean images)")
+    ap.add_argument('--scene', default='default', choices=sorted(SCENE_PRESETS),
+                    help="scene preset: 'default' or 'detail' (thin wires, lattices, trusses, "
+                         "fine texture, strong slant: detail a low-resolution pass loses)")
     ap.add_argument('--full-range', action='store_true',
                     help='every pair spans nearly all of --max-disparity (its range is 0.95-1.0 '
                          'x it, its nearest shape at 0.9-1.0 x that): an evaluation set whose '
@@ -71,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     options: dict = {'photometric': PHOTOMETRIC_PRESETS[args.photometric]}
     if args.full_range:
         options.update(disparity_fraction=(0.95, 1.0), front_at_max=1.0)
-    config = RenderConfig(**options)
+    config = scene_config(args.scene, **options)
     for i in tqdm(range(args.count), desc='render'):
         seed = args.seed + i
         pair = render_pair(seed, args.height, args.width, args.max_disparity, config)

@@ -11,13 +11,19 @@ valued and both views agree to sub-pixel accuracy. Painting is back to front wit
 test (a layer covers a pixel only where it is nearer, i.e. its disparity is larger), which
 makes the result a true rendering of planar 3-D patches: occlusion order and disparity always
 agree, even where slanted layers interpenetrate.
+
+SCENE_PRESETS names scene recipes: 'default' (RenderConfig(), what every existing seed, cache and
+validation set was rendered with) and 'detail', which adds the fine full-resolution structure a
+low-resolution pass loses (what phase 2 must recover): cables, lattices and trusses of 1-3 px
+bars, clusters of small specks, a fine 2-8 px texture, more and stronger slant, beside the usual
+large surfaces. Thin widths and fine periods are in pixels whatever the image size.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -25,10 +31,22 @@ import numpy as np
 from orstereo_ros.errors import ConfigError
 from orstereo_ros.synth.occlusion import occlusion_from_disparities, out_of_view_mask
 from orstereo_ros.synth.photometric import PhotometricConfig, augment_pair, to_uint8
-from orstereo_ros.synth.textures import TEXTURE_WEIGHTS, random_texture, value_noise
+from orstereo_ros.synth.textures import (
+    DETAIL_TEXTURE_WEIGHTS,
+    TEXTURE_MAKERS,
+    TEXTURE_WEIGHTS,
+    random_texture,
+    value_noise,
+)
 
 SHAPE_WEIGHTS: dict[str, float] = {
     'polygon': 0.25, 'ellipse': 0.2, 'bar': 0.17, 'wire': 0.13, 'blob': 0.15, 'star': 0.1,
+}
+THIN_KINDS: tuple[str, ...] = ('cable', 'lattice', 'truss', 'specks')  # see _thin_mask
+SHAPE_KINDS: frozenset[str] = frozenset(SHAPE_WEIGHTS) | frozenset(THIN_KINDS)
+DETAIL_SHAPE_WEIGHTS: dict[str, float] = {
+    'polygon': 0.12, 'ellipse': 0.08, 'bar': 0.08, 'wire': 0.06, 'blob': 0.08, 'star': 0.04,
+    'cable': 0.16, 'lattice': 0.16, 'truss': 0.1, 'specks': 0.12,
 }
 _SHIFT = 4  # cv2 drawing sub-pixel bits: vertices at 1/16 px
 _ONE = 1 << _SHIFT
@@ -41,7 +59,9 @@ class RenderConfig:
     The scene's disparity range is sampled per call: dmax = max_disparity * U(disparity_fraction);
     the background plane lies in [0, background_fraction_max * dmax] (its lowest value drawn from
     background_fraction), shapes lie in [0, dmax], and with probability front_at_max the
-    nearest shape reaches 0.9-1.0 x dmax.
+    nearest shape reaches 0.9-1.0 x dmax. A layer's plane is fronto-parallel with probability
+    fronto_probability, else slanted by up to max_slope_x / max_slope_y px per px and by at
+    most slant_span * dmax across its box.
     """
 
     num_shapes: tuple[int, int] = (5, 20)
@@ -52,6 +72,8 @@ class RenderConfig:
     max_slope_x: float = 0.3  # |b| bound: right-view stretch 1/(1-b) stays in [0.77, 1.43]
     max_slope_y: float = 1.0
     hole_probability: float = 0.15
+    fronto_probability: float = 0.3
+    slant_span: float = 0.5
     shape_weights: dict[str, float] = field(default_factory=lambda: dict(SHAPE_WEIGHTS))
     texture_weights: dict[str, float] = field(default_factory=lambda: dict(TEXTURE_WEIGHTS))
     photometric: PhotometricConfig | None = field(default_factory=PhotometricConfig)
@@ -66,6 +88,33 @@ class RenderConfig:
             raise ConfigError(msg)
         if not 0.0 <= self.max_slope_x < 0.9:
             raise ConfigError(f'max_slope_x must be in [0, 0.9), got {self.max_slope_x}')
+        if not 0.0 <= self.fronto_probability <= 1.0 or not self.slant_span > 0.0:
+            raise ConfigError('fronto_probability must be in [0, 1] and slant_span > 0, got '
+                              f'{self.fronto_probability}, {self.slant_span}')
+        for what, weights, known in (('shape', self.shape_weights, SHAPE_KINDS),
+                                     ('texture', self.texture_weights, set(TEXTURE_MAKERS))):
+            if not set(weights) <= known or min(weights.values(), default=-1.0) < 0.0:
+                raise ConfigError(f'{what}_weights must map kinds of {sorted(known)} to weights '
+                                  f'>= 0, got {weights}')
+
+
+SCENE_PRESETS: dict[str, RenderConfig] = {
+    'default': RenderConfig(),
+    'detail': RenderConfig(num_shapes=(8, 28), background_fraction_max=0.6, max_slope_x=0.45,
+                           max_slope_y=1.5, fronto_probability=0.1, slant_span=1.5,
+                           shape_weights=dict(DETAIL_SHAPE_WEIGHTS),
+                           texture_weights=dict(DETAIL_TEXTURE_WEIGHTS)),
+}
+
+
+def scene_config(scene: str = 'default', **changes: object) -> RenderConfig:
+    """The RenderConfig of a named scene preset (SCENE_PRESETS), with fields replaced (its
+    weight tables copied, so the presets stay as they are)."""
+    if scene not in SCENE_PRESETS:
+        raise ConfigError(f'scene must be one of {sorted(SCENE_PRESETS)}, got {scene!r}')
+    preset = SCENE_PRESETS[scene]
+    return replace(preset, **{'shape_weights': dict(preset.shape_weights),
+                              'texture_weights': dict(preset.texture_weights), **changes})
 
 
 @dataclass
@@ -202,9 +251,10 @@ def _fit_plane(rng: np.random.Generator, base: float, xc: float, yc: float, half
                half_h: float, lo: float, hi: float, config: RenderConfig,
                dmax: float) -> tuple[float, float, float]:
     """Random plane through (xc, yc) near `base`, kept inside [lo, hi] over the box."""
-    bx = rng.uniform(-1.0, 1.0) * min(config.max_slope_x, 0.5 * dmax / max(2.0 * half_w, 1.0))
-    cy = rng.uniform(-1.0, 1.0) * min(config.max_slope_y, 0.5 * dmax / max(2.0 * half_h, 1.0))
-    if rng.random() < 0.3:  # fronto-parallel layers are common in real scenes
+    span_max = config.slant_span * dmax
+    bx = rng.uniform(-1.0, 1.0) * min(config.max_slope_x, span_max / max(2.0 * half_w, 1.0))
+    cy = rng.uniform(-1.0, 1.0) * min(config.max_slope_y, span_max / max(2.0 * half_h, 1.0))
+    if rng.random() < config.fronto_probability:  # fronto-parallel layers are common
         bx, cy = 0.0, 0.0
     span = abs(bx) * half_w + abs(cy) * half_h
     room = (hi - lo) / 2.0
@@ -217,6 +267,8 @@ def _fit_plane(rng: np.random.Generator, base: float, xc: float, yc: float, half
 def _shape_mask(rng: np.random.Generator, kind: str, size: float, config: RenderConfig
                 ) -> np.ndarray:
     """Rasterize one shape centred in its own box: (h, w) float32 alpha (anti-aliased)."""
+    if kind in THIN_KINDS:
+        return _thin_mask(rng, kind, size)
     if kind in ('bar', 'wire'):
         length = size * _loguniform(rng, 0.3, 1.6)
         if kind == 'bar':
@@ -272,6 +324,92 @@ def _shape_mask(rng: np.random.Generator, kind: str, size: float, config: Render
         cv2.ellipse(hole, hc, ha, rng.uniform(0, 360), 0, 360, 255, -1, cv2.LINE_AA, _SHIFT)
         alpha *= 1.0 - hole.astype(np.float32) / 255.0
     return alpha
+
+
+def _line_px(rng: np.random.Generator) -> int:
+    """Width of a thin bar: 1-3 px whatever the image size (full-resolution detail)."""
+    return int(rng.integers(1, 4))
+
+
+def _draw(mask: np.ndarray, pts: np.ndarray, thick: int, closed: bool = False) -> None:
+    """Anti-aliased polyline through (n, 2) float points (sub-pixel vertices)."""
+    cv2.polylines(mask, [np.round(pts * _ONE).astype(np.int32)], closed, 255, thick,
+                  cv2.LINE_AA, _SHIFT)
+
+
+def _thin_mask(rng: np.random.Generator, kind: str, size: float) -> np.ndarray:
+    """Thin structures of the 'detail' preset: (h, w) float32 alpha cropped to its content.
+
+    cable: 1-3 parallel sagging cables across much of the image; lattice: a rotated panel of
+    bars (grating or railing), a grid or a diagonal mesh (a fence), often framed; truss: two
+    chords joined by zigzag struts (a bridge truss, a crane jib); specks: a cluster of small
+    discs (1.5-6 px radius: leaves, gravel, rivets). All bars are 1-3 px (chords up to 4).
+    """
+    angle = rng.uniform(0.0, math.pi)
+    u = np.array([math.cos(angle), math.sin(angle)])
+    n = np.array([-u[1], u[0]])
+    if kind == 'cable':
+        length = size * _loguniform(rng, 0.5, 1.6)
+        t = np.linspace(-0.5, 0.5, 33)[:, None]
+        sag = rng.uniform(-0.12, 0.12) * length * (1.0 - 4.0 * t ** 2)
+        count, gap = int(rng.integers(1, 4)), rng.uniform(3.0, 12.0)
+        box = int(math.ceil(length + 2.0 * (abs(sag).max() + count * gap))) + 8
+        mask = np.zeros((box, box), np.uint8)
+        for i in range(count):
+            _draw(mask, box / 2.0 + t * length * u + (sag + i * gap) * n, _line_px(rng))
+    elif kind == 'lattice':
+        half = np.array([size * _loguniform(rng, 0.1, 0.6), size * _loguniform(rng, 0.1, 0.6)])
+        reach = float(np.hypot(*half))
+        box = int(math.ceil(2.0 * reach)) + 8
+        c = np.full(2, box / 2.0)
+        corners = np.array([c + sa * half[0] * u + sb * half[1] * n
+                            for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+        tilt = math.pi / 4.0 if rng.random() < 0.3 else 0.0  # diagonal mesh
+        lines = np.zeros((box, box), np.uint8)
+        for k in range(1 if rng.random() < 0.4 else 2):  # bars only, or a grid
+            a = angle + tilt + k * math.pi / 2.0
+            d, e = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+            pitch, thick = _loguniform(rng, 4.0, 24.0), _line_px(rng)
+            for off in np.arange(-reach + rng.uniform(0.0, pitch), reach, pitch):
+                _draw(lines, np.array([c + off * e - reach * d, c + off * e + reach * d]), thick)
+        panel = np.zeros_like(lines)
+        cv2.fillPoly(panel, [np.round(corners * _ONE).astype(np.int32)], 255, cv2.LINE_AA,
+                     _SHIFT)
+        mask = (lines.astype(np.uint16) * panel // 255).astype(np.uint8)
+        if rng.random() < 0.6:  # a frame
+            _draw(mask, corners, _line_px(rng) + int(rng.integers(0, 2)), closed=True)
+    elif kind == 'truss':
+        length = size * _loguniform(rng, 0.3, 1.2)
+        depth = _loguniform(rng, 6.0, max(8.0, 0.2 * length))
+        panels = max(2, int(round(length / (depth * rng.uniform(0.7, 1.6)))))
+        box = int(math.ceil(length + depth)) + 8
+        c = np.full(2, box / 2.0)
+        mask = np.zeros((box, box), np.uint8)
+        t = np.linspace(-0.5, 0.5, panels + 1)[:, None] * length
+        top, bottom = c + t * u - depth / 2.0 * n, c + t * u + depth / 2.0 * n
+        chord = _line_px(rng) + int(rng.integers(0, 2))
+        _draw(mask, top[[0, -1]], chord)
+        _draw(mask, bottom[[0, -1]], chord)
+        zig = np.where((np.arange(panels + 1) % 2 == 0)[:, None], top, bottom)
+        strut = _line_px(rng)
+        _draw(mask, zig, strut)
+        if rng.random() < 0.5:  # verticals too (a Pratt / Warren-with-verticals truss)
+            for p, q in zip(top, bottom, strict=True):
+                _draw(mask, np.array([p, q]), strut)
+    else:  # specks
+        spread = size * _loguniform(rng, 0.04, 0.25)
+        box = int(math.ceil(2.0 * spread)) + 20
+        mask = np.zeros((box, box), np.uint8)
+        for _ in range(int(rng.integers(4, 21))):
+            pos = box / 2.0 + rng.uniform(-spread, spread, 2)
+            r = _loguniform(rng, 1.5, 6.0)
+            axes = (int(r * _ONE), int(r * rng.uniform(0.4, 1.0) * _ONE))
+            cv2.ellipse(mask, tuple(int(v * _ONE) for v in pos), axes, rng.uniform(0, 360), 0,
+                        360, 255, -1, cv2.LINE_AA, _SHIFT)
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0:  # nothing landed in the box
+        return np.zeros((1, 1), np.float32)
+    return mask[y:y + h, x:x + w].astype(np.float32) / 255.0
 
 
 def sample_layers(rng: np.random.Generator, height: int, width: int, dmax: float,

@@ -26,6 +26,11 @@ TEXTURE_WEIGHTS: dict[str, float] = {
     'photo': 0.45, 'noise': 0.2, 'stripes': 0.07, 'checker': 0.06, 'flat': 0.1,
     'repetitive': 0.12,
 }
+# The 'detail' scene preset's mix: a third of the layers carry fine 2-8 px detail.
+DETAIL_TEXTURE_WEIGHTS: dict[str, float] = {
+    'photo': 0.3, 'noise': 0.12, 'stripes': 0.05, 'checker': 0.04, 'flat': 0.06,
+    'repetitive': 0.08, 'fine': 0.35,
+}
 
 
 @functools.cache
@@ -187,9 +192,32 @@ def repetitive_texture(rng: np.random.Generator, h: int, w: int,
     return np.ascontiguousarray(out[oy:oy + h, ox:ox + w])
 
 
+def fine_texture(rng: np.random.Generator, h: int, w: int, size_factor: float) -> np.ndarray:
+    """High-frequency detail at 2-8 px whatever the image size (gravel, foliage, fabric, print):
+    fine noise, a fine sine grating or woven cross-grating, or a coarser texture modulated by
+    fine noise; (h, w, 3) float32. Detail a low-resolution pass cannot see."""
+    k = rng.random()
+    if k < 0.35:
+        scale = _loguniform(rng, 2.0, 8.0)
+        if rng.random() < 0.5:
+            return np.stack([value_noise(rng, h, w, scale, 2) for _ in range(3)], 2)
+        return _two_tone(value_noise(rng, h, w, scale, 2), rng)
+    if k < 0.6:
+        t = np.zeros((h, w), np.float32)
+        for _ in range(int(rng.integers(1, 3))):
+            u = _coords(h, w, rng.uniform(0.0, math.pi)) * (2.0 * math.pi
+                                                             / _loguniform(rng, 3.0, 8.0))
+            t += 0.5 + 0.5 * np.sin(u + rng.uniform(0.0, 2.0 * math.pi))
+        return _two_tone(t / float(max(t.max(), 1e-6)), rng)
+    base = (photo_texture if rng.random() < 0.6 else noise_texture)(rng, h, w, size_factor)
+    fine = value_noise(rng, h, w, _loguniform(rng, 2.0, 6.0), 2)
+    return np.clip(base * (1.0 + rng.uniform(0.4, 1.0) * (fine[:, :, None] - 0.5)), 0.0, 1.0)
+
+
 TEXTURE_MAKERS = {
     'photo': photo_texture, 'noise': noise_texture, 'stripes': stripes_texture,
     'checker': checker_texture, 'flat': flat_texture, 'repetitive': repetitive_texture,
+    'fine': fine_texture,
 }
 
 

@@ -50,6 +50,10 @@ ARMS: dict[str, tuple[str, dict[str, Any], dict[str, Any], dict[str, Any]]] = {
                     {}, {}, {'sgbm_init_fraction': 0.6, 'sgbm_low_fraction': 0.3}),
     'full_heavy': ('75 % of steps in full (phase-1) mode', {'refine_fraction': 0.25}, {}, {}),
     'mild_photometric': ('mild photometric differences', {}, {}, {'photometric': 'mild'}),
+    'fine_detail': ('renderer preset with thin wires, lattices, fine texture, strong slant', {},
+                    {}, {'scene': 'detail'}),
+    'rru_l2': ('RRU at 1/4 with a learned x4 convex upsampling (RAFT-Stereo), correlation '
+               'at levels 2-4', {}, {'rru_level': 2, 'corr_levels': (2, 3, 4)}, {}),
 }
 
 

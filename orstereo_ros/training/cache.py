@@ -24,10 +24,13 @@ import torch
 from torch.utils.data import IterableDataset
 
 from orstereo_ros.errors import InputError
+from orstereo_ros.synth.render import SCENE_PRESETS
 from orstereo_ros.training.data import SampleConfig, make_sample
 
 RECIPE_FILE = 'recipe.json'
 CACHE_FORMAT = 1
+# SampleConfig fields added after format 1, with the value every older cache was rendered with.
+LATER_FIELDS = {'scene': 'default'}
 # Far from the seeds of the live stream (run seed * 1_000_003 + sample index) and of
 # validation (data.VALIDATION_SEED).
 CACHE_SEED = 400_000_000
@@ -72,6 +75,8 @@ def check_recipe(root: Path, cfg: SampleConfig) -> None:
         raise InputError(f'{root} is not a training cache (no {RECIPE_FILE}); render one with '
                          f'python -m orstereo_ros.training.cache --out {root}')
     saved = json.loads(path.read_text())
+    if isinstance(saved.get('sample'), dict):
+        saved['sample'] = {**LATER_FIELDS, **saved['sample']}
     if saved != recipe_of(cfg):
         raise InputError(f'the cache {root} was rendered for {saved.get("sample")}, the run '
                          f'wants {asdict(cfg)}: render a cache for this recipe')
@@ -146,13 +151,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--height', type=int, default=d.height)
     p.add_argument('--width', type=int, default=d.width)
     p.add_argument('--max-disparity', type=float, default=d.max_disparity)
+    p.add_argument('--scene', default=d.scene, choices=sorted(SCENE_PRESETS),
+                   help='scene preset of synth.render')
     p.add_argument('--shard-size', type=int, default=32)
     a = p.parse_args(argv)
     if a.from_run:
         saved = json.loads((Path(a.from_run) / 'train_config.json').read_text())['sample']
         cfg = SampleConfig(**saved)
     else:
-        cfg = SampleConfig(height=a.height, width=a.width, max_disparity=a.max_disparity)
+        cfg = SampleConfig(height=a.height, width=a.width, max_disparity=a.max_disparity,
+                           scene=a.scene)
     try:
         write_cache(Path(a.out), cfg, a.count, a.shard_size)
     except InputError as err:

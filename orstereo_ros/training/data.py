@@ -21,7 +21,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.metrics import bad_n
 from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
-from orstereo_ros.synth.render import RenderConfig, render_pair
+from orstereo_ros.synth.render import SCENE_PRESETS, render_pair, scene_config
 from orstereo_ros.synth.textures import value_noise
 
 VALIDATION_SEED = 900_000_000
@@ -34,9 +34,11 @@ class SampleConfig:
     sgbm_init_fraction of the samples start from full-resolution SGBM, sgbm_low_fraction
     from upsampled low-resolution SGBM, near_gt_fraction from a near-GT estimate with a good
     matcher's errors, the rest from a degraded GT. photometric names a preset of
-    synth.photometric ('full', 'mild', 'none'). Pairs where full-resolution SGBM has more
-    than max_sgbm_bad2 % bad-2 (non-occluded) are skipped: at 20 the refinement trains only
-    on pairs SGBM handles, as it does the real scenes, not on flat, untextured layers.
+    synth.photometric ('full', 'mild', 'none'); scene names a scene preset of synth.render
+    ('default', or 'detail': thin wires, lattices, fine texture, strong slant). Pairs where
+    full-resolution SGBM has more than max_sgbm_bad2 % bad-2 (non-occluded) are skipped: at
+    20 the refinement trains only on pairs SGBM handles, as it does the real scenes, not on
+    flat, untextured layers.
     """
 
     height: int = 256
@@ -47,6 +49,7 @@ class SampleConfig:
     near_gt_fraction: float = 0.0
     photometric: str = 'full'
     max_sgbm_bad2: float = 100.0
+    scene: str = 'default'
 
     def __post_init__(self) -> None:
         fractions = (self.sgbm_init_fraction, self.sgbm_low_fraction, self.near_gt_fraction)
@@ -56,6 +59,8 @@ class SampleConfig:
         if self.photometric not in PHOTOMETRIC_PRESETS:
             raise ValueError(f'photometric must be one of {sorted(PHOTOMETRIC_PRESETS)}, got '
                              f'{self.photometric!r}')
+        if self.scene not in SCENE_PRESETS:
+            raise ValueError(f'scene must be one of {sorted(SCENE_PRESETS)}, got {self.scene!r}')
         if not 0 < self.max_sgbm_bad2 <= 100:
             raise ValueError(f'max_sgbm_bad2 must be in (0, 100], got {self.max_sgbm_bad2}')
 
@@ -145,7 +150,7 @@ def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor] | None:
     fails cfg.max_sgbm_bad2."""
     rng = np.random.default_rng(seed + 7)
     pair = render_pair(seed, cfg.height, cfg.width, cfg.max_disparity,
-                       RenderConfig(photometric=PHOTOMETRIC_PRESETS[cfg.photometric]))
+                       scene_config(cfg.scene, photometric=PHOTOMETRIC_PRESETS[cfg.photometric]))
     full_sgbm = None
     if cfg.max_sgbm_bad2 < 100:
         full_sgbm = sgbm_disparity(pair.left, pair.right, pair.max_disparity)

@@ -54,7 +54,7 @@ VAL_FIELDS = ('val-full-epe', 'val-refine-epe', 'val-init-epe')
 class TrainConfig:
     """Everything a run needs; saved beside the checkpoint."""
 
-    run_dir: str = 'runs/orstereo_small'
+    run_dir: str = 'out/runs/orstereo_small'  # the committed active run: --run-dir runs/...
     profile: str = 'small'
     sample: SampleConfig = field(default_factory=SampleConfig)
     batch_size: int = 2

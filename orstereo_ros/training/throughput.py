@@ -79,7 +79,7 @@ def run_arm(run_dir: str, cache: str, minutes: float, passive: bool, channels_la
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    p.add_argument('--run-dir', default='runs/orstereo_small',
+    p.add_argument('--run-dir', default='runs/orstereo_small',  # the committed active run
                    help='the run whose weights and sample recipe are used')
     p.add_argument('--cache', default='', help='cache rendered for that recipe (required)')
     p.add_argument('--minutes', type=float, default=2.0, help='wall time per arm and round')

@@ -8,7 +8,7 @@ from orstereo_ros.pfm import read_pfm
 from orstereo_ros.synth import render_pair
 from orstereo_ros.synth.make_set import main
 from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS
-from orstereo_ros.synth.render import RenderConfig
+from orstereo_ros.synth.render import RenderConfig, scene_config
 
 
 def test_make_set_writes_middlebury_folders_matching_the_rendered_pair(tmp_path):
@@ -45,3 +45,11 @@ def test_photometric_presets_render_the_same_pairs_as_the_library(tmp_path, pres
     np.testing.assert_array_equal(left, pair.left)
     assert (preset == 'none') == np.array_equal(left, render_pair(
         5, 48, 64, 20, RenderConfig(photometric=None)).left)
+
+
+def test_scene_option_renders_the_detail_preset(tmp_path):
+    main(['--out', str(tmp_path), '--count', '1', '--height', '48', '--width', '64',
+          '--max-disparity', '20', '--seed', '4', '--scene', 'detail'])
+    left = cv2.imread(str(tmp_path / 'synth_000004' / 'im0.png'))[:, :, ::-1]
+    np.testing.assert_array_equal(left, render_pair(4, 48, 64, 20, scene_config('detail')).left)
+    assert not np.array_equal(left, render_pair(4, 48, 64, 20).left)

@@ -1,5 +1,7 @@
 """Synthetic renderer: exact GT, consistency of the two views, determinism and ranges."""
 
+import hashlib
+
 import cv2
 import numpy as np
 import pytest
@@ -13,9 +15,11 @@ from orstereo_ros.synth import (
     render_layers,
     render_pair,
 )
+from orstereo_ros.synth.render import SCENE_PRESETS, scene_config
 from orstereo_ros.synth.textures import EXCLUDED_PHOTOS, PHOTO_NAMES, photo_textures
 
 CLEAN = RenderConfig(photometric=None)
+DETAIL = scene_config('detail', photometric=None)
 
 
 def _warp_right_to_left(right: np.ndarray, disp_left: np.ndarray) -> np.ndarray:
@@ -142,3 +146,99 @@ def test_bad_render_arguments_raise_config_error():
         render_pair(0, 4, 32, 10)
     with pytest.raises(ConfigError, match='disparity_fraction'):
         RenderConfig(disparity_fraction=(0.0, 1.0))
+
+
+# sha256 (first 16 hex digits) of left, right, disp_left, disp_right and occlusion of
+# render_pair(seed, 64, 80, 32[, clean]), recorded before scene presets existed, with
+# opencv 5.1.0 and numpy 2.4.6: seeds, caches and validation sets depend on these pairs.
+DEFAULT_DIGESTS = {
+    ('full', 0): 'a52082146a6dde29', ('full', 1): '50f83e623699f2c3',
+    ('full', 11): '5c39b9b5e2dc87d1', ('full', 900000000): '31fc02ade95609a9',
+    ('clean', 0): '943f3b6f41701055', ('clean', 1): '18598f2e26624dde',
+    ('clean', 2): '79072ea35b8931e3', ('clean', 3): '8dadb81437687be2',
+}
+
+
+def _digest(pair) -> str:
+    h = hashlib.sha256()
+    for name in ('left', 'right', 'disp_left', 'disp_right', 'occlusion'):
+        h.update(np.ascontiguousarray(getattr(pair, name)).tobytes())
+    return h.hexdigest()[:16]
+
+
+@pytest.mark.parametrize('key', sorted(DEFAULT_DIGESTS, key=str))
+def test_default_scene_renders_bit_for_bit_what_it_rendered_before_presets(key):
+    if (cv2.__version__, np.__version__) != ('5.1.0', '2.4.6'):
+        pytest.skip('digests were recorded with opencv 5.1.0 and numpy 2.4.6')
+    photometric, seed = key
+    config = scene_config('default', **({'photometric': None} if photometric == 'clean' else {}))
+    assert config == (CLEAN if photometric == 'clean' else RenderConfig())
+    assert _digest(render_pair(seed, 64, 80, 32, config)) == DEFAULT_DIGESTS[key]
+
+
+def _thin_fraction(d: np.ndarray, step: float = 1.0) -> float:
+    """Fraction of pixels on a 1-3 px wide structure: nearer by > step than both neighbours
+    1 or 2 px away, along x or along y (planes, however slanted, have none)."""
+    out = np.zeros(d.shape, bool)
+    for k in (1, 2):
+        for axis in (0, 1):
+            p = np.pad(d, [(k, k) if a == axis else (0, 0) for a in (0, 1)], mode='edge')
+            n = d.shape[axis]
+            lo, hi = np.take(p, np.arange(n), axis), np.take(p, np.arange(2 * k, n + 2 * k), axis)
+            out |= np.minimum(d - lo, d - hi) > step
+    return float(out.mean())
+
+
+def _edges(d: np.ndarray, step: float) -> np.ndarray:
+    e = np.zeros(d.shape, np.uint8)
+    e[:, 1:] |= np.abs(np.diff(d, axis=1)) > step
+    e[1:] |= np.abs(np.diff(d, axis=0)) > step
+    return e
+
+
+def _scene_stats(config: RenderConfig, seeds: range) -> dict[str, float]:
+    """Mean over seeds (128x160, 64 px range) of the thin-structure fraction, the fraction
+    within 1 px of a > 2 px disparity step, and the fraction of smooth pixels slanted by
+    > 0.3 px/px."""
+    stats: dict[str, list[float]] = {'thin': [], 'edge': [], 'slant': []}
+    for seed in seeds:
+        d = render_pair(seed, 128, 160, 64, config).disp_left
+        stats['thin'].append(_thin_fraction(d))
+        stats['edge'].append(float(cv2.dilate(_edges(d, 2.0), np.ones((3, 3), np.uint8)).mean()))
+        gy, gx = np.gradient(d)
+        g = np.hypot(gx, gy)[cv2.dilate(_edges(d, 2.0), np.ones((3, 3), np.uint8)) == 0]
+        stats['slant'].append(float((g > 0.3).mean()))
+    return {k: float(np.mean(v)) for k, v in stats.items()}
+
+
+def test_detail_scenes_have_more_thin_structure_edges_and_slant_than_default():
+    seeds = range(8)
+    default, detail = _scene_stats(CLEAN, seeds), _scene_stats(DETAIL, seeds)
+    assert detail['thin'] > 2.5 * default['thin'] and detail['thin'] > 0.02
+    assert detail['edge'] > 1.5 * default['edge']
+    assert detail['slant'] > 3.0 * default['slant']
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2, 3])
+def test_detail_right_view_warped_by_gt_reproduces_left_and_disparities_agree(seed):
+    pair = render_pair(seed, 128, 160, 64, DETAIL)
+    visible = ~pair.occlusion
+    err = np.abs(_warp_right_to_left(pair.right, pair.disp_left) - pair.left).mean(axis=2)
+    # Away from disparity edges (where the many 1-3 px bars are anti-aliased) the error is
+    # resampling only: fine 3 px gratings cost about 2 grey levels of bicubic interpolation.
+    far = visible & (cv2.dilate(_edges(pair.disp_left, 0.5), np.ones((5, 5), np.uint8)) == 0)
+    assert far.mean() > 0.2
+    assert err[far].mean() < 3.5 and np.median(err[far]) < 2.5
+    assert err[visible].mean() < 5.0 and np.median(err[visible]) < 2.5
+    diff = np.abs(_right_at_match(pair.disp_left, pair.disp_right) - pair.disp_left)[visible]
+    assert (diff < 0.5).mean() > 0.985  # more edges than default: more half-pixel rounding
+
+
+def test_detail_preset_keeps_large_surfaces_and_bad_scene_names_raise():
+    assert set(SCENE_PRESETS) == {'default', 'detail'}
+    weights = SCENE_PRESETS['detail'].shape_weights
+    assert sum(weights[k] for k in ('polygon', 'ellipse', 'blob', 'star')) > 0.25
+    with pytest.raises(ConfigError, match="scene must be one of"):
+        scene_config('fancy')
+    with pytest.raises(ConfigError, match='shape_weights'):
+        RenderConfig(shape_weights={'spiral': 1.0})

@@ -1,6 +1,8 @@
 """The pre-rendered training cache: exact round trip, flips, recipe checks, training on it."""
 
 import csv
+import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -51,6 +53,18 @@ def test_cache_continues_after_its_shards_and_rejects_another_recipe(tmp_path):
         write_cache(tmp_path, other, 1, progress=False)
     with pytest.raises(InputError, match='not a training cache'):
         CachedStream(tmp_path / 'missing', CFG)
+
+
+def test_recipe_records_the_scene_and_an_old_recipe_without_it_reads_as_default(tmp_path):
+    write_cache(tmp_path, CFG, 1, shard_size=1, progress=False)
+    recipe = tmp_path / 'recipe.json'
+    saved = json.loads(recipe.read_text())
+    assert saved['sample']['scene'] == 'default'
+    del saved['sample']['scene']  # as written before SampleConfig had a scene
+    recipe.write_text(json.dumps(saved))
+    CachedStream(tmp_path, CFG)
+    with pytest.raises(InputError, match='rendered for'):
+        CachedStream(tmp_path, replace(CFG, scene='detail'))
 
 
 def test_training_reads_the_cache_and_resumes_with_channels_last(tmp_path):

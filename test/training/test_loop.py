@@ -134,3 +134,21 @@ def test_train_cli_resumes_with_the_saved_recipe_unless_overridden(tmp_path, cap
     saved = json.loads((tmp_path / 'train_config.json').read_text())
     assert saved['sample']['photometric'] == 'none'
     assert saved['sample']['sgbm_init_fraction'] == 0.25
+
+
+def test_train_cli_takes_a_scene_preset_and_model_overrides_and_resumes_with_them(tmp_path):
+    from orstereo_ros.train import main
+
+    small = ['--height', '64', '--width', '96', '--max-disparity', '24', '--batch-size', '1',
+             '--iters', '2', '--workers', '0', '--threads', '1', '--device', 'cpu',
+             '--validate-every', '100']
+    main(['--run-dir', str(tmp_path), '--max-steps', '1', '--scene', 'detail',
+          '--model-overrides', '{"rru_level": 2, "corr_levels": [2, 3, 4]}', *small])
+    main(['--run-dir', str(tmp_path), '--max-steps', '2', '--device', 'cpu', '--workers', '0',
+          '--threads', '1'])
+    saved = json.loads((tmp_path / 'train_config.json').read_text())
+    assert saved['sample']['scene'] == 'detail'
+    assert saved['model_overrides'] == {'rru_level': 2, 'corr_levels': [2, 3, 4]}
+    model, info = load_checkpoint(tmp_path / 'last.safetensors')
+    assert info['step'] == 2 and model.config.rru_level == 2
+    assert model.config.corr_levels == (2, 3, 4)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from orstereo_ros.synth.render import render_pair, scene_config
 from orstereo_ros.training.data import (
     SampleConfig,
     degraded_disparity,
@@ -88,6 +89,19 @@ def test_sample_config_checks_the_near_gt_fraction_and_the_photometric_preset():
         SampleConfig(sgbm_init_fraction=0.5, sgbm_low_fraction=0.2, near_gt_fraction=0.4)
     with pytest.raises(ValueError, match='photometric'):
         SampleConfig(photometric='harsh')
+    with pytest.raises(ValueError, match="scene must be one of \\['default', 'detail'\\]"):
+        SampleConfig(scene='busy')
+
+
+def test_scene_detail_samples_are_rendered_with_the_detail_preset():
+    cfg = SampleConfig(height=64, width=96, max_disparity=24, photometric='none',
+                       scene='detail')
+    s = make_sample(3, cfg)
+    pair = render_pair(3, 64, 96, 24, scene_config('detail', photometric=None))
+    assert torch.equal(s['disp'][0], torch.from_numpy(pair.disp_left))
+    default = make_sample(3, SampleConfig(height=64, width=96, max_disparity=24,
+                                          photometric='none'))
+    assert not torch.equal(s['disp'], default['disp'])
 
 
 def test_mild_photometric_samples_keep_the_views_closer_than_full():
