@@ -1,46 +1,93 @@
-# Default parameters of the orstereo_ros stereo_node: exactly the declarations in
-# orstereo_ros/ros/params.py (test/node/test_params.py checks that they agree).
+# Default parameters of the orstereo_ros stereo_node, generated from the settings' metadata
+# (engine/config.py, ros/params.py): python -m orstereo_ros.ros.params --yaml
 # `/**` matches the node under any name and namespace. [live] = may be changed at runtime
-# (`ros2 param set`), taking effect at the next frame; the others are read at start-up.
+# (`ros2 param set`), taking effect at the next frame; [static] = read at start-up.
+# Deprecated: rru_iterations: [n1, n2] sets phase1_iterations and phase2_iterations.
 /**:
   ros__parameters:
-    # matcher
-    backend: orstereo        # orstereo | orstereo_phase1 | sgbm; orstereo without weights -> sgbm
-    weights: ''              # '' = the weights shipped in the package (orstereo_ros/weights/)
-    device: auto             # auto | cpu | cuda | cuda:N
-    precision: fp32          # fp32 | fp16 | bf16 (CUDA only; CPU runs fp32)
-    # engine [live]
-    phase1_width: 1024       # px, multiple of 32; narrower inputs run phase 1 only
-    patch_size: 512          # px, multiple of 32
-    patch_overlap: 32        # px, <= patch_size / 2
-    rru_iterations: [4, 4]   # [phase 1, phase 2]
-    patch_batch: 4           # phase-2 patches per forward; halved on CUDA out-of-memory
-    initializer: sgbm        # sgbm | network
-    max_disparity: 256       # px at full resolution (sgbm rounds up to a multiple of 16)
-    min_disparity: 0         # px; smaller disparities are published invalid
-    disparity_range: 0       # px; > 0: search up to min_disparity + disparity_range
-    # outputs [live]
-    occlusion_threshold: 0.5             # occlusion mask = probability > threshold
-    publish_occlusion_probability: false # also publish occlusion_probability (32FC1)
-    min_confidence: 0.0                  # below it: NaN in depth, out of the cloud; 0 = keep all
-    publish_disparity_color: false       # also publish disparity/image_color (bgr8)
+    # [static, orstereo | orstereo_phase1 | sgbm] stereo matcher: orstereo (learned, two-phase),
+    #   orstereo_phase1 or sgbm (OpenCV, no weights, no PyTorch); a learned backend that cannot
+    #   be built (no PyTorch, unloadable weights) falls back to sgbm (reported on /diagnostics)
+    backend: orstereo
+    # [static] safetensors checkpoint of the learned backends; empty = the shipped weights
+    #   (orstereo_ros/weights/ in the installed package)
+    weights: ''
+    # [static, auto | cpu | cuda | cuda:N] torch device (auto = cuda if available, else cpu)
+    device: auto
+    # [static, fp32 | fp16 | bf16] inference precision on CUDA (CPU always runs fp32)
+    precision: fp32
+    # [live, 64..8192 step 32] width of the phase-1 pass (px); narrower inputs run phase 1 only
+    phase1_width: 1024
+    # [live, 64..4096 step 32] phase-2 patch side (px)
+    patch_size: 512
+    # [live, 0..2048] overlap of neighbouring phase-2 patches (px, at most patch_size/2)
+    patch_overlap: 32
+    # [live, 1..64] RRU iterations of phase 1
+    phase1_iterations: 4
+    # [live, 1..64] RRU iterations of phase 2 (per patch)
+    phase2_iterations: 4
+    # [live, 1..256] phase-2 patches per forward pass (bounds GPU memory; halved on CUDA
+    #   out-of-memory, and this parameter follows)
+    patch_batch: 4
+    # [live, network | sgbm] phase-1 initial disparity: sgbm (OpenCV SGBM, refined by RRU + NLR)
+    #   or network (BDE + BME)
+    initializer: sgbm
+    # [live, 1..4096] disparity search range at full resolution (px); sgbm rounds it up to a
+    #   multiple of 16
+    max_disparity: 256
+    # [live, 0..4095] smallest valid disparity (px, stereo_image_proc); smaller ones are
+    #   published invalid
+    min_disparity: 0
+    # [live, 0..4096] stereo_image_proc: search up to min_disparity + disparity_range (px)
+    #   instead of max_disparity; 0 = use max_disparity
+    disparity_range: 0
+    # [live, 0..1] occlusion probability above which a pixel is occluded (occlusion mask 255,
+    #   and dropped from the cloud)
+    occlusion_threshold: 0.5
+    # [live] also publish occlusion_probability (32FC1)
+    publish_occlusion_probability: false
+    # [live, 0..1] pixels whose confidence is below this are NaN in depth and left out of the
+    #   cloud (the disparity keeps them); 0 = keep everything
+    min_confidence: 0.0
+    # [live] also publish disparity/image_color (bgr8, colourised over the disparity window) for
+    #   viewers without DisparityImage
+    publish_disparity_color: false
+    # [live] publish points2 (needs camera_info)
     publish_point_cloud: true
-    point_cloud_stride: 1                # decimation in both directions
-    point_cloud_organized: true          # false: valid points only (height 1)
-    avoid_point_cloud_padding: false     # true: 16/12 B per point instead of 32/16
+    # [live, 1..64] point cloud decimation in both directions
+    point_cloud_stride: 1
+    # [live] organized cloud (image grid, NaN where invalid); false: valid points only (height
+    #   1)
+    point_cloud_organized: true
+    # [live] 16/12 B per point instead of 32/16 B
+    avoid_point_cloud_padding: false
+    # [live] add the rgb field from the left image
     use_color: true
-    min_depth: 0.0                       # m
-    max_depth: 0.0                       # m; 0 = no limit
-    point_cloud_drop_occluded: true      # leave occluded pixels out of the cloud
-    # behaviour [live]
-    always_process: false    # true: process without subscribers (bag runs); false: lazy
-    # synchronizer (stereo_image_proc names) and camera_info
+    # [live, 0..10000] nearest cloud point kept (m)
+    min_depth: 0.0
+    # [live, 0..10000] farthest cloud point kept (m, above min_depth); 0 = no limit
+    max_depth: 0.0
+    # [live] leave occluded pixels out of the cloud
+    point_cloud_drop_occluded: true
+    # [live] process every set even when nothing subscribes (bag runs); false = lazy: input
+    #   subscriptions exist only while an output has a subscriber
+    always_process: false
+    # [static, 1..100] synchronizer queue per input topic
     queue_size: 5
+    # [static] match stamps approximately (within the tolerance) instead of exactly
     approximate_sync: false
-    approximate_sync_tolerance_seconds: 0.0   # 0 = unbounded
-    image_transport: raw     # raw | compressed (<side>/image_rect/compressed, jpeg / png)
-    use_system_default_qos: false  # true: system default QoS, no qos_overrides
-    cache_camera_info: true  # true: sync the images, use the latest camera_info (works
-                             # without camera_info); false: sync all four topics by stamp
+    # [static, 0..10] approximate sync: largest stamp spread of a set (s); 0 = unbounded
+    approximate_sync_tolerance_seconds: 0.0
+    # [static, raw | compressed] input transport, as stereo_image_proc: raw (Image on
+    #   <side>/image_rect) or compressed (CompressedImage, jpeg / png, on
+    #   <side>/image_rect/compressed)
+    image_transport: raw
+    # [static] subscribe and publish with the system default QoS instead of SensorDataQoS /
+    #   reliable depth 1 and the qos_overrides parameters
+    use_system_default_qos: false
+    # [static] true: synchronize the two images by stamp and use the latest camera_info of each
+    #   side (works without camera_info: disparity and occlusion only); false: synchronize all
+    #   four topics by stamp, as stereo_image_proc
+    cache_camera_info: true
     # QoS: subscriptions are SensorDataQoS, publishers reliable depth 1; override per topic:
     # qos_overrides./stereo/left/image_rect.subscription.reliability: reliable

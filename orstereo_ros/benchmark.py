@@ -6,6 +6,9 @@ weights) and the SGBM backend, at several sizes, on CPU and on CUDA (fp32 / fp16
 present. Ratios are against SGBM at the same size and disparity range, run in the same
 process. CPU peak memory is the RSS high-water mark above the pre-run level, sampled every
 5 ms; CUDA peak memory is torch.cuda.max_memory_allocated.
+
+Engine settings are the node's parameters (--params-file config/orstereo.yaml, -p NAME:=VALUE,
+then --patch-batch), checked as the node checks them; each device and precision is timed.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import argparse
 import platform
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,9 +25,11 @@ import torch
 
 from orstereo_ros.engine.engine import EngineConfig, StereoEngine, default_weights_path
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
+from orstereo_ros.errors import ConfigError
 from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.model.config import MODEL_PROFILES
 from orstereo_ros.model.orstereo import build_model, count_parameters
+from orstereo_ros.ros import params as P
 from orstereo_ros.synth.render import render_pair
 
 SIZES = {'540p': (540, 960), '1080p': (1080, 1920), '4k': (2160, 3840)}
@@ -83,17 +89,20 @@ def measure(fn: Callable[[], Any], device: str, repeats: int) -> tuple[dict[str,
 
 
 def load_engine(profile: str, device: str, precision: str, cfg: EngineConfig) -> StereoEngine:
-    """The shipped weights for the profile they were trained as, else random weights."""
-    path = default_weights_path()
-    if path.is_file():
+    """The config's weights (else the shipped ones) for the profile they were trained as,
+    else random weights."""
+    cfg = cfg.replace(device=device, precision=precision)
+    path = cfg.weights or default_weights_path()
+    if Path(path).is_file():
         model, _ = load_checkpoint(path)
         if model.config == MODEL_PROFILES[profile]:
-            return StereoEngine(model, cfg, device=device, precision=precision)
+            return StereoEngine(model, cfg)
     torch.manual_seed(0)
-    return StereoEngine(build_model(profile), cfg, device=device, precision=precision)
+    return StereoEngine(build_model(profile), cfg)
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--sizes', nargs='+', default=list(SIZES), choices=list(SIZES))
     p.add_argument('--profiles', nargs='+', default=list(MODEL_PROFILES),
@@ -102,11 +111,30 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--max-disparity', type=int, default=256,
                    help='SGBM range at 4K; scaled with the width for smaller sizes')
     p.add_argument('--repeats', type=int, default=1)
-    p.add_argument('--patch-batch', type=int, default=4)
+    p.add_argument('--patch-batch', type=int, help='default: the parameters\' (4)')
     p.add_argument('--threads', type=int, default=None)
     p.add_argument('--skip-cpu-orstereo', nargs='*', default=[],
                    help='sizes at which to skip ORStereo on CPU (slow)')
-    a = p.parse_args(argv)
+    P.add_arguments(p)
+    return p
+
+
+def engine_config(args: argparse.Namespace) -> EngineConfig:
+    """The EngineConfig of a command line, as the node would run it (device and precision
+    are then set per measurement).
+
+    Raises:
+        ConfigError: a value the node's check rejects (or an unreadable --params-file).
+    """
+    return P.engine_config(P.values_from_args(args, patch_batch=args.patch_batch))
+
+
+def main(argv: list[str] | None = None) -> None:
+    a = build_parser().parse_args(argv)
+    try:
+        cfg = engine_config(a)
+    except ConfigError as err:
+        raise SystemExit(f'benchmark: {err}') from None
     if a.threads:
         torch.set_num_threads(a.threads)
     devices = a.devices or (['cpu', 'cuda'] if torch.cuda.is_available() else ['cpu'])
@@ -120,7 +148,6 @@ def main(argv: list[str] | None = None) -> None:
     print('| size | backend | device | precision | phase 1 s | phase 2 s | total s | '
           'x SGBM time | peak memory MB |')
     print('|---|---|---|---|---|---|---|---|---|')
-    cfg = EngineConfig(patch_batch=a.patch_batch)
     for size in a.sizes:
         h, w = SIZES[size]
         pair = render_pair(1, h, w, 1000.0 * w / 3840)

@@ -23,3 +23,15 @@ class BagError(OrstereoError):
 
 class BackendError(OrstereoError):
     """A backend that cannot be built here (e.g. PyTorch not importable)."""
+
+
+class OutOfMemory(BackendError):
+    """The device ran out of memory even at the smallest setting the backend can retry with.
+
+    Attributes:
+        retries: the engine.result.Retry records of the attempts before it gave up.
+    """
+
+    def __init__(self, message: str, retries: tuple = ()) -> None:
+        super().__init__(message)
+        self.retries = retries

@@ -1,7 +1,12 @@
 """Evaluate stereo backends side by side on scenes with GT: `python -m orstereo_ros.evaluate`.
 
     python -m orstereo_ros.evaluate ../shared/data --backend sgbm orstereo --json out.json \
-        --out pictures/ [--scale 4] [--weights W --device cuda --phase1-width 1024 ...]
+        --out pictures/ [--scale 4] [--params-file config/orstereo.yaml] [-p NAME:=VALUE]
+        [--weights W --device cuda --phase1-width 1024 --phase2-iterations 4 ...]
+
+Engine settings come from the node's parameters (--params-file, -p) and the flags named after
+them (which win), checked as the node checks them; without --backend the file's backend runs
+(sgbm without a file). Each scene's max_disparity is its GT range (sgbm_range).
 
 Inputs are scene folders/files or dataset roots (scenes found by format sniffing, see
 training.datasets). Per scene and backend: EPE and bad-1/2/3 (%) on non-occluded GT pixels
@@ -32,9 +37,11 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from orstereo_ros.engine import create_backend
+from orstereo_ros.engine import StereoBackend, create_backend
+from orstereo_ros.engine.config import ENGINE_SETTINGS
 from orstereo_ros.errors import ConfigError, InputError, OrstereoError
 from orstereo_ros.metrics import disparity_metrics, occlusion_iou
+from orstereo_ros.ros import params as P
 from orstereo_ros.training.datasets import (
     StereoSample,
     find_scenes,
@@ -45,8 +52,8 @@ from orstereo_ros.visualize import colorize_disparity, error_map, occlusion_imag
 
 METRIC_KEYS = ('epe_noc', 'bad1_noc', 'bad2_noc', 'bad3_noc', 'epe_all', 'bad1_all', 'bad2_all',
                'bad3_all', 'occ_iou', 'seconds', 'peak_memory_mb', 'peak_rss_mb')
-ENGINE_OPTIONS = ('weights', 'device', 'phase1_width', 'patch_size', 'patch_overlap',
-                  'rru_iterations', 'patch_batch', 'initializer')
+# The engine settings with a flag of their own (max_disparity is each scene's GT range).
+FLAG_SETTINGS = tuple(s for s in ENGINE_SETTINGS if s.name != 'max_disparity')
 
 
 def scale_sample(sample: StereoSample, k: float) -> StereoSample:
@@ -131,27 +138,22 @@ class PeakMemory:
 
 
 class BackendPool:
-    """Builds each backend once; SGBM is rebuilt per disparity range (it is cheap). Learned
-    backends are built once and given each scene's range (used by their SGBM initializer)."""
+    """Builds each backend once (EngineConfig settings `options`) and gives it each scene's
+    disparity range."""
 
     def __init__(self, options: dict[str, Any]) -> None:
         self.options = options
-        self._cache: dict[tuple[str, int | None], Any] = {}
+        self._cache: dict[str, StereoBackend] = {}
 
-    def get(self, name: str, max_disparity: int) -> Any:
-        key = (name, max_disparity if name == 'sgbm' else None)
-        if key not in self._cache:
-            opts = dict(self.options)
-            if name == 'sgbm':
-                opts['max_disparity'] = max_disparity
-            self._cache[key] = create_backend(name, **opts)
-        backend = self._cache[key]
-        if name != 'sgbm' and hasattr(backend, 'configure'):
-            backend.configure(max_disparity=max_disparity)
+    def get(self, name: str, max_disparity: int) -> StereoBackend:
+        if name not in self._cache:
+            self._cache[name] = create_backend(name, **self.options)
+        backend = self._cache[name]
+        backend.configure(max_disparity=max_disparity)
         return backend
 
 
-def evaluate_one(backend: Any, sample: StereoSample, cuda: bool = False
+def evaluate_one(backend: StereoBackend, sample: StereoSample, cuda: bool = False
                  ) -> tuple[dict[str, float], Any]:
     """Run one backend on one sample; metrics dict (METRIC_KEYS) and the StereoResult."""
     with PeakMemory(cuda) as mem:
@@ -230,9 +232,9 @@ def collect_scenes(paths: Sequence[str | Path], include_no_gt: bool = False) -> 
 def run(paths: Sequence[str | Path], backends: Sequence[str], scale: float = 1.0,
         options: dict[str, Any] | None = None, out_dir: Path | None = None,
         include_no_gt: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Evaluate `backends` on every scene; returns the report dict (see --json)."""
+    """Evaluate `backends` on every scene with EngineConfig settings `options`; returns the
+    report dict (see --json)."""
     options = {k: v for k, v in (options or {}).items() if v is not None}
-    cuda = str(options.get('device', '')).startswith('cuda')
     scenes = collect_scenes(paths, include_no_gt)
     if not scenes:
         raise InputError(f'no scene with ground truth under {list(map(str, paths))}')
@@ -254,7 +256,9 @@ def run(paths: Sequence[str | Path], backends: Sequence[str], scale: float = 1.0
                       colorize_disparity(sample.disparity, 0.0, vmax))
         for name in backends:
             bar.set_postfix_str(f'{sample.name} {name}')
-            metrics, result = evaluate_one(pool.get(name, ndisp), sample, cuda)
+            backend = pool.get(name, ndisp)
+            cuda = str(backend.device).startswith('cuda')
+            metrics, result = evaluate_one(backend, sample, cuda)
             report['backends'][name]['scenes'][sample.name] = metrics
             if out_dir is not None:
                 stem = out_dir / name / _slug(sample.name)
@@ -275,8 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='python -m orstereo_ros.evaluate',
                                  description=__doc__.splitlines()[0])
     ap.add_argument('paths', nargs='+', help='scene folders/files or dataset roots')
-    ap.add_argument('--backend', nargs='+', default=['sgbm'],
-                    help='one or more of sgbm, orstereo, orstereo_phase1')
+    ap.add_argument('--backend', nargs='+',
+                    help="one or more of sgbm, orstereo, orstereo_phase1 (default: the "
+                    "--params-file's backend, else sgbm)")
     ap.add_argument('--scale', type=float, default=1.0,
                     help='upsample each scene by K (disparity x K) to exercise phase 2')
     ap.add_argument('--json', type=Path, help='write every number here')
@@ -284,24 +289,32 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--include-no-gt', action='store_true',
                     help='also run scenes without GT (timing and pictures only)')
     ap.add_argument('--no-progress', action='store_true')
-    ap.add_argument('--weights', help='orstereo checkpoint (.safetensors)')
-    ap.add_argument('--device', help="torch device, e.g. 'cpu' or 'cuda'")
-    ap.add_argument('--phase1-width', type=int)
-    ap.add_argument('--patch-size', type=int)
-    ap.add_argument('--patch-overlap', type=int)
-    ap.add_argument('--rru-iterations', type=int)
-    ap.add_argument('--patch-batch', type=int)
-    ap.add_argument('--initializer', choices=['network', 'sgbm'],
-                    help="orstereo phase-1 initial estimate: the network's BDE/BME or SGBM")
+    P.add_arguments(ap)
+    engine = ap.add_argument_group('engine settings (win over --params-file and -p)')
+    P.add_setting_flags(engine, FLAG_SETTINGS)
+    engine.add_argument('--rru-iterations', type=int, nargs='+', metavar='N',
+                        help='deprecated: sets --phase1-iterations and --phase2-iterations')
     return ap
+
+
+def engine_settings(args: argparse.Namespace) -> tuple[list[str], dict[str, Any]]:
+    """(backends, EngineConfig settings) of the command line, as the node would run them.
+
+    Raises:
+        ConfigError: a value the node's check rejects (or an unreadable --params-file).
+    """
+    given = {s.name: getattr(args, s.name) for s in FLAG_SETTINGS}
+    values = P.values_from_args(args, {'backend': 'sgbm'}, rru_iterations=args.rru_iterations,
+                                **given)
+    return args.backend or [values['backend']], P.engine_config(values).settings()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; prints the Markdown table, returns the exit status."""
     args = build_parser().parse_args(argv)
-    options = {k: getattr(args, k) for k in ENGINE_OPTIONS}
     try:
-        report = run(args.paths, args.backend, args.scale, options, args.out,
+        backends, options = engine_settings(args)
+        report = run(args.paths, backends, args.scale, options, args.out,
                      args.include_no_gt, progress=not args.no_progress)
     except OrstereoError as err:
         print(f'error: {err}', file=sys.stderr)

@@ -3,6 +3,13 @@
     python -m orstereo_ros.process_bag flight_bag -o flight_depth --backend sgbm
     python -m orstereo_ros.process_bag flights/ -o depth/      # every bag in a folder
     python -m orstereo_ros.process_bag flights/ --out depth/ --ray [--address auto]
+    python -m orstereo_ros.process_bag flight_bag --params-file config/orstereo.yaml
+
+The backend, its settings and the outputs' options are the node's parameters: --params-file
+(the node's YAML) and -p NAME:=VALUE, then the flags (--backend, --weights, --device,
+--max-disparity, --stride, --no-color, ...), checked as the node checks them (default backend
+sgbm without a file). The search range (max_disparity, or min_disparity + disparity_range) is
+also the DisparityImage max_disparity.
 
 With --ray each bag (or each --window-seconds window of a bag, merged back in time order) is
 a Ray task: a local Ray on this machine's CPUs, or the cluster at --address. A task whose worker
@@ -28,6 +35,7 @@ far and marked 'orstereo_ros.status: interrupted'; further signals are ignored m
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import traceback
@@ -60,19 +68,8 @@ from orstereo_ros.bag.process import (
 )
 from orstereo_ros.bag.reader import read_custom_data, split_bag_files
 from orstereo_ros.bag.writer import is_temporary
-from orstereo_ros.errors import OrstereoError
-
-
-def _option(text: str) -> tuple[str, Any]:
-    key, sep, value = text.partition('=')
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f'expected KEY=VALUE, got {text!r}')
-    for cast in (int, float):
-        try:
-            return key, cast(value)
-        except ValueError:
-            pass
-    return key, {'true': True, 'false': False}.get(value.lower(), value)
+from orstereo_ros.errors import ConfigError, OrstereoError
+from orstereo_ros.ros import params
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,13 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('inputs', nargs='+', help='bags (folder or .mcap), or folders of bags')
     p.add_argument('-o', '--output', '--out', help="output bag (one input) or folder "
                    "(several); default '<input>_depth' beside each input")
-    p.add_argument('--backend', default='sgbm', help="'sgbm', 'orstereo', ... (default sgbm)")
+    p.add_argument('--backend', help="'sgbm', 'orstereo', ... (default: the --params-file's, "
+                   'else sgbm)')
     p.add_argument('--max-disparity', type=float, default=None,
-                   help='search range in px (backend option and DisparityImage max)')
+                   help='search range in px (backend max_disparity, rounded up, and '
+                   'DisparityImage max)')
     p.add_argument('--weights', help='orstereo weights file')
-    p.add_argument('--device', help="orstereo device: 'auto', 'cpu', 'cuda'")
-    p.add_argument('--option', type=_option, action='append', default=[], metavar='KEY=VALUE',
-                   help='extra backend option, e.g. patch_size=512 (repeatable)')
+    p.add_argument('--device', help="orstereo device: 'auto', 'cpu', 'cuda', 'cuda:N'")
+    params.add_arguments(p)
     p.add_argument('--left-image', help='left image topic (default: found automatically)')
     p.add_argument('--right-image', help='right image topic')
     p.add_argument('--left-info', help='left camera_info topic (default: image sibling)')
@@ -103,9 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--avoid-point-cloud-padding', action='store_true',
                    help='16/12 bytes per point instead of 32/16')
     p.add_argument('--no-color', action='store_true', help='points2 without rgb')
-    p.add_argument('--stride', type=int, default=1, help='points2 decimation (default 1)')
+    p.add_argument('--stride', type=int, help='points2 decimation (default 1)')
     p.add_argument('--unorganized', action='store_true', help='points2 with valid points only')
-    p.add_argument('--occlusion-threshold', type=float, default=0.5,
+    p.add_argument('--occlusion-threshold', type=float,
                    help='drop cloud points more likely occluded than this (default 0.5)')
     p.add_argument('--compression', choices=['none', 'zstd', 'lz4'], default='zstd')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -203,21 +201,50 @@ def _interrupted_message(out: Path) -> str:
             f'the signal (marked {STATUS_KEY}: {status})')
 
 
+def options_from_args(args: argparse.Namespace) -> ProcessOptions:
+    """ProcessOptions of a command line: the backend, its EngineConfig settings and the
+    outputs' options as the node would run them with the same parameters (the flags are
+    parameters too: --stride is point_cloud_stride, --no-color use_color false, ...).
+
+    Raises:
+        ConfigError: a value the node's check rejects (or an unreadable --params-file).
+    """
+    def off(flag: bool) -> bool | None:
+        return False if flag else None
+
+    top = None if args.max_disparity is None else int(math.ceil(args.max_disparity))
+    v = params.values_from_args(
+        args, {'backend': 'sgbm'}, backend=args.backend, weights=args.weights,
+        device=args.device, max_disparity=top, point_cloud_stride=args.stride,
+        occlusion_threshold=args.occlusion_threshold, publish_point_cloud=off(args.no_points),
+        use_color=off(args.no_color), point_cloud_organized=off(args.unorganized),
+        avoid_point_cloud_padding=args.avoid_point_cloud_padding or None)
+    config = params.engine_config(v)
+    max_disparity = args.max_disparity
+    if max_disparity is None and (args.params_file is not None or args.params):
+        max_disparity = float(config.max_disparity)
+    return ProcessOptions(
+        backend=v['backend'], backend_options=config.settings(), max_disparity=max_disparity,
+        inputs=args.copied, point_cloud=v['publish_point_cloud'], depth=not args.no_depth,
+        padded=not v['avoid_point_cloud_padding'], use_color=v['use_color'],
+        stride=v['point_cloud_stride'], organized=v['point_cloud_organized'],
+        occlusion_threshold=v['occlusion_threshold'], min_disparity=float(v['min_disparity']),
+        occlusion_probability=v['publish_occlusion_probability'],
+        disparity_color=v['publish_disparity_color'], min_confidence=v['min_confidence'],
+        min_depth=v['min_depth'], max_depth=v['max_depth'],
+        point_cloud_drop_occluded=v['point_cloud_drop_occluded'],
+        slop_ns=round(args.slop * 1e9), compression=args.compression,
+        progress=not args.no_progress)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
-    backend_options = dict(args.option)
-    for key in ('weights', 'device'):
-        if getattr(args, key) is not None:
-            backend_options[key] = getattr(args, key)
-    options = ProcessOptions(
-        backend=args.backend, backend_options=backend_options,
-        max_disparity=args.max_disparity, inputs=args.copied, point_cloud=not args.no_points,
-        depth=not args.no_depth,
-        padded=not args.avoid_point_cloud_padding, use_color=not args.no_color,
-        stride=args.stride, organized=not args.unorganized,
-        occlusion_threshold=args.occlusion_threshold, slop_ns=round(args.slop * 1e9),
-        compression=args.compression, progress=not args.no_progress)
+    try:
+        options = options_from_args(args)
+    except ConfigError as err:
+        print(f'process_bag: {err}', file=sys.stderr)
+        return 2
     topics = {'left_image': args.left_image, 'right_image': args.right_image,
               'left_info': args.left_info, 'right_info': args.right_info}
     # SIGTERM unwinds like Ctrl-C, so that output bags are finished, not left without summary.

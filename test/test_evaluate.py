@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from orstereo_ros.engine import BACKENDS, StereoResult
+from orstereo_ros.engine.sgbm import SgbmEngine
 from orstereo_ros.evaluate import main, scale_sample, sgbm_range
 from orstereo_ros.training.datasets import load_scene
 
@@ -15,7 +16,7 @@ TEDDY = DATA / 'middlebury2003_quarter' / 'Teddy'
 needs_data = pytest.mark.skipif(not TEDDY.is_dir(), reason=f'no shared data at {DATA}')
 
 
-class _ZeroBackend:
+class _ZeroBackend(SgbmEngine):
     """A stand-in second backend: disparity 0 everywhere."""
 
     name = 'zero'
@@ -47,7 +48,7 @@ def test_sgbm_on_teddy_scores_below_two_px_epe_and_writes_every_json_key(tmp_pat
 
 @needs_data
 def test_two_backends_run_side_by_side_and_each_gets_a_mean(tmp_path, monkeypatch):
-    monkeypatch.setitem(BACKENDS, 'zero', lambda **_: _ZeroBackend())
+    monkeypatch.setitem(BACKENDS, 'zero', _ZeroBackend)
     out_json = tmp_path / 'r.json'
     cones = DATA / 'middlebury2003_quarter' / 'Cones'
     assert main([str(TEDDY), str(cones), '--backend', 'sgbm', 'zero', '--json', str(out_json),

@@ -1,4 +1,6 @@
-"""Offline processing of recorded stereo bags: pair frames, run a backend, write outputs."""
+"""Offline processing of recorded stereo bags: the node's synchronizer (ros/sync.py) pairs the
+frames and its frame pipeline (ros/frame.py) runs the backend and builds the outputs, so a bag
+gives the messages the live node publishes for it (docs/NODE.md)."""
 
 from __future__ import annotations
 
@@ -21,10 +23,10 @@ from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter, Compression
 from orstereo_ros.errors import BagError, OrstereoError
 
 __all__ = [
-    'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'OUTPUT_TOPICS', 'STATUS_KEY', 'Frame',
-    'FramePairer', 'OutputState', 'ProcessOptions', 'ProcessSummary', 'StereoTopics',
-    'copy_topic', 'find_stereo_topics', 'is_output_bag', 'make_backend', 'output_state',
-    'process_bag', 'remove_output',
+    'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'OUTPUT_TOPICS', 'STATUS_KEY',
+    'OutputState', 'ProcessOptions', 'ProcessSummary', 'StereoTopics', 'copy_topic',
+    'find_stereo_topics', 'is_output_bag', 'make_backend', 'output_state', 'process_bag',
+    'remove_output',
 ]
 
 IMAGE = 'sensor_msgs/msg/Image'
@@ -33,8 +35,12 @@ COMPRESSED_SUFFIX = '/compressed'  # image_transport: <image topic>/compressed
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 # Preferred left image names, best first (stereo_image_proc subscribes to image_rect).
 _IMAGE_NAMES = ('image_rect', 'image_rect_color', 'image_rect_mono', 'image_raw', 'image')
-# As the live node names them; depth/image_rect + depth/camera_info are a REP 118 pair.
-OUTPUT_TOPICS = ('disparity', 'occlusion', 'points2', 'depth/image_rect', 'depth/camera_info')
+# What the live node publishes by default, by its topic names (ros/frame.py OUTPUTS);
+# depth/image_rect + depth/camera_info are a REP 118 pair.
+OUTPUT_TOPICS = ('disparity', 'occlusion', 'confidence', 'points2', 'depth/image_rect',
+                 'depth/camera_info')
+# The synchronizer offline: a bag's left and right images may be logged far apart.
+QUEUE_SIZE = 100
 # Every output bag carries these rosbag2 custom_data keys (metadata.yaml, and the MCAP 'rosbag2'
 # record of a bare .mcap): OUTPUT_KEY marks it as ours, so that a rerun over a folder skips it.
 OUTPUT_KEY = 'orstereo_ros.output'      # 'process_bag'
@@ -231,129 +237,6 @@ def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None =
     return StereoTopics(left_image, right_image, left_info, right_info, namespace)
 
 
-class Frame(NamedTuple):
-    """A synchronised stereo frame (header stamp of the images, integer ns)."""
-
-    stamp_ns: int
-    left: Any
-    right: Any
-    left_info: Any
-    right_info: Any
-
-
-def _stamp(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
-@dataclass
-class FramePairer:
-    """Pairs left/right images by header stamp (exact, or nearest within slop_ns) and attaches
-    the camera_info with the same stamp (or the latest one before it).
-
-    A frame waits for the camera_info of its own stamp until `info_wait` later frames are
-    paired; then it takes the latest camera_info before it (the first one when all are later),
-    so that a camera_info recorded once or sparsely (latched) does not hold every frame back.
-    Unpaired images are counted, never dropped silently: see `unmatched()`.
-    """
-
-    topics: StereoTopics
-    slop_ns: int = 0
-    queue_size: int = 100
-    info_wait: int = 2
-    _pending: dict[str, dict[int, Any]] = field(default_factory=lambda: {'l': {}, 'r': {}})
-    _infos: dict[str, dict[int, Any]] = field(default_factory=lambda: {'l': {}, 'r': {}})
-    _ready: list[tuple[int, Any, Any]] = field(default_factory=list)
-    unmatched_stamps: dict[str, list[int]] = field(default_factory=lambda: {'l': [], 'r': []})
-    errors: list[str] = field(default_factory=list)
-    frames: int = 0
-
-    def feed(self, item: BagMessage) -> list[Frame]:
-        """Take one bag message; return the frames it completes."""
-        t = self.topics
-        side = {t.left_image: 'l', t.right_image: 'r'}.get(item.topic)
-        if side is not None:
-            self._add_image(side, item.msg)
-        else:
-            info_side = {t.left_info: 'l', t.right_info: 'r'}.get(item.topic)
-            if info_side is None:
-                return []
-            infos = self._infos[info_side]
-            infos[_stamp(item.msg)] = item.msg
-            if len(infos) > self.queue_size:
-                del infos[min(infos)]
-        return self._resolve(final=False)
-
-    def finish(self) -> list[Frame]:
-        """End of input: resolve what is left; unpaired images become unmatched."""
-        frames = self._resolve(final=True)
-        for side in ('l', 'r'):
-            self.unmatched_stamps[side].extend(sorted(self._pending[side]))
-            self._pending[side].clear()
-        return frames
-
-    def unmatched(self) -> dict[str, list[int]]:
-        """Stamps (ns) of left ('l') and right ('r') images that never found a partner."""
-        return self.unmatched_stamps
-
-    def _add_image(self, side: str, msg: Any) -> None:
-        other = 'r' if side == 'l' else 'l'
-        stamp = _stamp(msg)
-        candidates = self._pending[other]
-        match = stamp if stamp in candidates else None
-        if match is None and self.slop_ns > 0 and candidates:
-            nearest = min(candidates, key=lambda s: abs(s - stamp))
-            if abs(nearest - stamp) <= self.slop_ns:
-                match = nearest
-        if match is None:
-            self._pending[side][stamp] = msg
-            if len(self._pending[side]) > self.queue_size:
-                oldest = min(self._pending[side])
-                del self._pending[side][oldest]
-                self.unmatched_stamps[side].append(oldest)
-            return
-        partner = candidates.pop(match)
-        left, right = (msg, partner) if side == 'l' else (partner, msg)
-        # Older unpaired images on either side can no longer pair (stamps arrive in order).
-        for s in ('l', 'r'):
-            stale = [k for k in self._pending[s] if k < min(stamp, match) - self.slop_ns]
-            for k in stale:
-                del self._pending[s][k]
-                self.unmatched_stamps[s].append(k)
-        self._ready.append((_stamp(left), left, right))
-
-    def _info_for(self, side: str, stamp: int, final: bool) -> Any | None:
-        infos = self._infos[side]
-        if stamp in infos:
-            return infos[stamp]
-        later = any(s > stamp for s in infos)
-        if not (later or final):
-            return None  # the info of this stamp may still come
-        before = [s for s in infos if s <= stamp]
-        if before:
-            return infos[max(before)]
-        return infos[min(infos)] if infos else None
-
-    def _resolve(self, final: bool) -> list[Frame]:
-        out = []
-        while self._ready:
-            stamp, left, right = self._ready[0]
-            li, ri = self._info_for('l', stamp, final), self._info_for('r', stamp, final)
-            if not final and len(self._ready) > self.info_wait:
-                li = self._info_for('l', stamp, True) if li is None else li
-                ri = self._info_for('r', stamp, True) if ri is None else ri
-            if li is None or ri is None:
-                if not final:
-                    break
-                self._ready.pop(0)
-                missing = 'left' if li is None else 'right'
-                self.errors.append(f'no {missing} camera_info for the frame at stamp {stamp} ns')
-                continue
-            self._ready.pop(0)
-            out.append(Frame(stamp, left, right, li, ri))
-        self.frames += len(out)
-        return out
-
-
 @dataclass
 class ProcessOptions:
     """What process_bag computes and writes."""
@@ -368,11 +251,43 @@ class ProcessOptions:
     use_color: bool = True
     stride: int = 1
     organized: bool = True
-    occlusion_threshold: float = 0.5  # cloud keeps points with occlusion <= threshold
+    occlusion_threshold: float = 0.5  # occlusion mask and cloud: occluded above it
+    # As the node's parameters of the same names (docs/NODE.md):
+    min_disparity: float = 0.0
+    confidence: bool = True  # confidence (32FC1)
+    occlusion_probability: bool = False  # occlusion_probability (32FC1)
+    disparity_color: bool = False  # disparity/image_color (bgr8)
+    min_confidence: float = 0.0
+    min_depth: float = 0.0
+    max_depth: float = 0.0  # 0 = no limit
+    point_cloud_drop_occluded: bool = True
     slop_ns: int = 0
     compression: Compression | str = Compression.ZSTD
     metadata_yaml: bool = True
     progress: bool = True
+
+    def wanted(self) -> set[str]:
+        """The outputs to write (keys of ros.frame.OUTPUTS)."""
+        flags = {'disparity': True, 'occlusion': True, 'confidence': self.confidence,
+                 'points2': self.point_cloud, 'depth': self.depth, 'depth_info': self.depth,
+                 'occlusion_probability': self.occlusion_probability,
+                 'disparity_color': self.disparity_color}
+        return {key for key, on in flags.items() if on}
+
+    def settings(self, backend: Any) -> Any:
+        """The frame pipeline's OutputSettings. The search window ends at max_disparity, or
+        without one at the backend's (its config.max_disparity; 256, the node's default)."""
+        from orstereo_ros.ros.frame import OutputSettings
+
+        high = self.max_disparity
+        if high is None:
+            high = backend.config.max_disparity
+        return OutputSettings(
+            min_disparity=float(self.min_disparity), max_disparity=float(high),
+            occlusion_threshold=self.occlusion_threshold, min_confidence=self.min_confidence,
+            use_color=self.use_color, organized=self.organized, padded=self.padded,
+            stride=self.stride, min_depth=self.min_depth, max_depth=self.max_depth,
+            drop_occluded=self.point_cloud_drop_occluded)
 
 
 @dataclass
@@ -386,6 +301,8 @@ class ProcessSummary:
     seconds: list[float] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     float_rescaled: int = 0  # frames whose float images were scaled into [0, 1]
+    camera_info_missing: int = 0  # frames written without camera_info (no depth, no cloud)
+    non_finite_output: int = 0  # frames whose NaN/inf engine disparities were written invalid
 
     @property
     def mean_seconds(self) -> float:
@@ -401,91 +318,10 @@ class ProcessSummary:
         """The one-line summary printed at the end."""
         rescaled = (f', {self.float_rescaled} float pairs rescaled to [0, 1]'
                     if self.float_rescaled else '')
-        return (f'{self.input}: {self.frames} frames, {self.failures} failures{rescaled}, '
-                f'{self.mean_seconds:.3f} s/frame -> {self.output}')
-
-
-def _occlusion_image(occlusion: np.ndarray, header: Any) -> Any:
-    """mono8 Image: occlusion probability x 255 (255 = occluded in the right view)."""
-    from orstereo_ros.ros.image_codec import numpy_to_image
-
-    mono = np.clip(np.nan_to_num(occlusion) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return numpy_to_image(mono, 'mono8', header=header)
-
-
-def decode_pair(frame: Frame, warn: Callable[[str], None] | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """The frame's images for the engine, decoded as the live node does: Image or
-    CompressedImage (image_codec.stereo_image_to_array), and a float pair outside [0, 1]
-    scaled to [0, 1] with one gain (image_codec.scale_float_pair), reported to `warn`.
-
-    Raises:
-        InputError: an image cannot be decoded, holds NaN/inf, or the two differ in size.
-    """
-    from orstereo_ros.errors import InputError
-    from orstereo_ros.ros.image_codec import scale_float_pair, stereo_image_to_array
-
-    images = []
-    for side, msg in (('left', frame.left), ('right', frame.right)):
-        try:
-            img = stereo_image_to_array(msg)
-        except InputError as err:
-            raise InputError(f'{side} image: {err}') from err
-        if img.dtype.kind == 'f' and not np.isfinite(img).all():
-            bad = int(np.count_nonzero(~np.isfinite(img)))
-            raise InputError(f'{side} image: {bad} NaN/inf pixels')
-        images.append(img)
-    if images[0].shape[:2] != images[1].shape[:2]:
-        raise InputError(f'left and right images differ in size: {images[0].shape[:2]} and '
-                         f'{images[1].shape[:2]}')
-    left, right, observed = scale_float_pair(images[0], images[1])
-    if observed is not None and warn is not None:
-        enc = getattr(frame.left, 'encoding', 'float')
-        warn(f'{enc} images hold values in [{observed[0]:.6g}, {observed[1]:.6g}], outside '
-             f'[0, 1]: both scaled to [0, 1] with one gain')
-    return left, right
-
-
-def process_frame(backend: Any, frame: Frame, options: ProcessOptions,
-                  warn: Callable[[str], None] | None = None
-                  ) -> tuple[dict[str, Any], dict[str, float]]:
-    """Run the backend on one frame; return {output name: message} and the timings.
-
-    Args:
-        warn: told when the frame's float images were rescaled (see decode_pair).
-    Raises:
-        OrstereoError: bad input (calibration, encoding, sizes) or a backend failure.
-    """
-    from orstereo_ros.geometry import StereoGeometry
-    from orstereo_ros.ros.image_codec import make_header
-    from orstereo_ros.ros.messages import (
-        camera_info_with_header,
-        make_depth_image,
-        make_disparity_image,
-        make_point_cloud,
-    )
-
-    geometry = StereoGeometry.from_camera_info(frame.left_info, frame.right_info)
-    left, right = decode_pair(frame, warn)
-    result = backend.infer(left, right)
-    # The left image's stamp and frame_id (as the live node): a camera_info recorded once, or
-    # sparsely, has a stamp of its own that is not the frame's.
-    header = make_header(frame.left.header)
-    out = {'disparity': make_disparity_image(result.disparity, geometry, header,
-                                             max_disparity=options.max_disparity),
-           'occlusion': _occlusion_image(result.occlusion, header)}
-    if options.point_cloud:
-        mask = result.occlusion <= options.occlusion_threshold
-        out['points2'] = make_point_cloud(
-            result.disparity, geometry, header, colour=left if options.use_color else None,
-            organized=options.organized, padded=options.padded, stride=options.stride,
-            mask=mask)
-    if options.depth:
-        disparity = np.asarray(result.disparity, dtype=np.float32)
-        out['depth/image_rect'] = make_depth_image(geometry.depth_from_disparity(disparity),
-                                                   header)
-        out['depth/camera_info'] = camera_info_with_header(frame.left_info, header)
-    return out, dict(result.timings)
+        no_info = (f', {self.camera_info_missing} without camera_info'
+                   if self.camera_info_missing else '')
+        return (f'{self.input}: {self.frames} frames, {self.failures} failures{rescaled}'
+                f'{no_info}, {self.mean_seconds:.3f} s/frame -> {self.output}')
 
 
 def copy_topic(writer: BagWriter, info: TopicInfo) -> None:
@@ -509,6 +345,7 @@ def stereo_topics_of(reader: BagReader, path: str | Path, topics: dict[str, str]
                f'pair ({len(reader.topics)} topics)')
         raise BagError(msg) from err
 
+
 def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLike[str],
                 options: ProcessOptions | None = None, *, backend: Any = None,
                 topics: dict[str, str | None] | None = None,
@@ -517,11 +354,14 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 on_frame: Callable[[], None] | None = None) -> ProcessSummary:
     """Process every stereo frame of a bag into a new bag.
 
-    The output holds the copied inputs (options.inputs) plus `<ns>/disparity`
-    (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8 Image), `<ns>/points2` (PointCloud2)
-    and `<ns>/depth/image_rect` (32FC1 m, NaN invalid) with `<ns>/depth/camera_info` (the left
-    camera's; options.depth), each with the header (stamp, frame_id) of its left image. The
-    images may be raw or compressed (decode_pair). Its custom_data marks it as ours
+    The output holds the copied inputs (options.inputs) plus the outputs the live node
+    publishes for the same frames, under the same names and built by the same code
+    (ros/frame.py): `<ns>/disparity` (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8
+    mask, 255 = occluded), `<ns>/confidence` (32FC1), `<ns>/points2` (PointCloud2) and
+    `<ns>/depth/image_rect` (32FC1 m, NaN invalid) with `<ns>/depth/camera_info`
+    (options.depth), each with the left image's stamp and the left optical frame. Frames are
+    paired by the node's synchronizer (ros/sync.py, camera_info cached). The images may be
+    raw or compressed. Its custom_data marks it as ours
     (OUTPUT_KEY) with STATUS_KEY 'complete', or 'interrupted' (Ctrl-C, SIGTERM) / 'partial'
     (an exception) with the frames processed until then; it is a finished, valid bag in every
     case (see BagWriter), also when the input is damaged part way (everything readable before
@@ -558,12 +398,10 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
         if counts[0] != counts[1] and window is None:
             log(f'warning: {input_path}: {counts[0]} left images but {counts[1]} right images; '
                 f'unpaired images will be reported')
-        pairer = FramePairer(stereo, slop_ns=options.slop_ns)
         read_topics = set(copied) | set(stereo[:4])
         marker = {OUTPUT_KEY: 'process_bag', STATUS_KEY: 'partial',
                   INPUT_KEY: str(input_path), FRAMES_KEY: '0'}
         inside = _Window(window)
-        decode_errors: list[BagError] = []
         with BagWriter(output_path, compression=options.compression,
                        metadata_yaml=options.metadata_yaml, custom_data=marker) as writer:
             bar: Any = None  # made inside the try, so a signal there is labelled 'interrupted'
@@ -574,6 +412,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                                 str(summary.input.name), options.progress)
                 if on_frame is not None:
                     bar = _Tee(bar, on_frame)
+                run = _BagRun(backend, options, stereo, writer, summary, log, inside, bar)
                 # Raw payloads: copied topics are written as recorded, and the stereo topics
                 # are decoded one message at a time, so that a bad payload costs one message.
                 for item in reader.messages(read_topics, *inside.read_range(), decode=False):
@@ -581,21 +420,8 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                         writer.write_serialized(item.topic, item.data, item.log_time_ns,
                                                 item.publish_time_ns)
                     if item.topic in stereo[:4]:
-                        try:
-                            item = item._replace(msg=reader.decode(item))
-                        except BagError as err:
-                            decode_errors.append(err)
-                            if len(decode_errors) <= _MAX_LISTED_DECODE_ERRORS:
-                                log(f'skipped: {err}')
-                            continue
-                        for frame in pairer.feed(item):
-                            if inside.holds(frame.stamp_ns):
-                                _process(backend, frame, options, stereo, writer, summary, log)
-                                bar.update(1)
-                for frame in pairer.finish():
-                    if inside.holds(frame.stamp_ns):
-                        _process(backend, frame, options, stereo, writer, summary, log)
-                        bar.update(1)
+                        run.feed(reader, item)
+                run.finish()
                 writer.custom_data[STATUS_KEY] = 'complete'
             except KeyboardInterrupt:
                 writer.custom_data[STATUS_KEY] = 'interrupted'
@@ -604,7 +430,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 writer.custom_data[FRAMES_KEY] = str(summary.frames)
                 if bar is not None:
                     bar.close()
-            _add_failures(summary, pairer, decode_errors, reader.errors, inside)
+            _add_failures(summary, run, reader.errors, inside)
             writer.custom_data[FAILURES_KEY] = str(summary.failures)
     return summary
 
@@ -641,49 +467,124 @@ class _Tee:
         self.bar.close()
 
 
-def _add_failures(summary: ProcessSummary, pairer: FramePairer, decode_errors: list[BagError],
-                  damage: list[BagError], inside: _Window) -> None:
+class _BagRun:
+    """The stereo messages of one bag, in log order: decoded, synchronized (the node's
+    StereoSynchronizer, camera_info cached) and each frame inside the window processed."""
+
+    def __init__(self, backend: Any, options: ProcessOptions, stereo: StereoTopics,
+                 writer: BagWriter, summary: ProcessSummary, log: Callable[[str], None],
+                 inside: _Window, bar: Any) -> None:
+        from orstereo_ros.ros.sync import StereoSynchronizer
+
+        self.backend, self.options, self.stereo, self.writer = backend, options, stereo, writer
+        self.summary, self.log, self.inside, self.bar = summary, log, inside, bar
+        self.settings, self.wanted = options.settings(backend), options.wanted()
+        self.streams = {stereo.left_image: 'left_image', stereo.right_image: 'right_image',
+                        stereo.left_info: 'left_info', stereo.right_info: 'right_info'}
+        self.unmatched: dict[str, list[int]] = {'left_image': [], 'right_image': []}
+        self.decode_errors: list[BagError] = []
+        self.sync = StereoSynchronizer(
+            queue_size=QUEUE_SIZE, approximate=options.slop_ns > 0,
+            slop=options.slop_ns * 1e-9, on_time_jump=self._on_time_jump,
+            cache_camera_info=True,
+            on_discard=lambda stream, stamp: self.unmatched[stream].append(stamp))
+        self._warned: set[str] = set()
+
+    def feed(self, reader: BagReader, item: BagMessage) -> None:
+        """One raw message of a stereo topic; processes the frames it completes."""
+        from orstereo_ros.ros.sync import stamp_ns
+
+        try:
+            msg = reader.decode(item)
+        except BagError as err:
+            self.decode_errors.append(err)
+            if len(self.decode_errors) <= _MAX_LISTED_DECODE_ERRORS:
+                self.log(f'skipped: {err}')
+            return
+        self._frames(self.sync.feed(self.streams[item.topic], msg, stamp_ns(msg)))
+
+    def finish(self) -> None:
+        """End of the bag: the frames still waiting for camera_info; leftovers unmatched."""
+        self._frames(self.sync.drain())
+
+    def _frames(self, sets: list[Any]) -> None:
+        for found in sets:
+            if self.inside.holds(found.stamp_ns):
+                self._process(found)
+                self.bar.update(1)
+
+    def _process(self, found: Any) -> None:
+        """Run the frame pipeline on one set and write its outputs (all or none)."""
+        from orstereo_ros.ros.frame import OUTPUTS, process_frame
+
+        start = time.perf_counter()
+        try:
+            done = process_frame(self.backend, found, self.settings, self.wanted)
+        except (OrstereoError, ValueError) as err:
+            self.summary.failures += 1
+            self.log(f'frame at stamp {found.stamp_ns} ns failed: {err}')
+            return
+        self._note(done.frame, done.result)
+        with signals_held():  # all outputs of a frame, or none of them, and the count with them
+            for key, msg in done.messages.items():
+                self.writer.write(self.stereo.output(OUTPUTS[key][0]), msg, found.stamp_ns)
+            self.summary.seconds.append(time.perf_counter() - start)
+            self.summary.frames += 1
+            # The marker counts what the bag holds at every moment a signal can stop it.
+            self.writer.custom_data[FRAMES_KEY] = str(self.summary.frames)
+
+    def _note(self, frame: Any, result: Any) -> None:
+        """Count what the node counts on /diagnostics; warn once per bag for each."""
+        summary, stamp = self.summary, frame.stamp_ns
+        if frame.rescaled is not None:
+            summary.float_rescaled += 1
+            lo, hi = frame.rescaled
+            self._warn_once('float_range', f'frame at stamp {stamp} ns: {frame.encoding} images '
+                            f'hold values in [{lo:.6g}, {hi:.6g}], outside [0, 1]: both scaled '
+                            f'to [0, 1] with one gain (and every such frame after it; publish '
+                            f'float images in [0, 1], or mono8 / mono16)')
+        if frame.missing_info:
+            summary.camera_info_missing += 1
+            self._warn_once('camera_info', f'frame at stamp {stamp} ns: no camera_info on '
+                            f'{" and ".join(frame.missing_info)} yet: written without depth '
+                            f'and cloud (f = t = 0), as the node publishes it')
+        if result.non_finite:
+            summary.non_finite_output += 1
+            self._warn_once('non_finite', f'frame at stamp {stamp} ns: the engine returned '
+                            f'{result.non_finite} NaN/inf disparities, written as invalid (and '
+                            f'every such frame after it)')
+
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.log(f'warning: {message}')
+
+    def _on_time_jump(self, jump: Any) -> None:
+        self.log(f'warning: stamps jump back {jump.seconds:.3f} s on {jump.stream} '
+                 f'({jump.from_ns} -> {jump.to_ns} ns): pairing starts over there')
+
+
+def _add_failures(summary: ProcessSummary, run: _BagRun, damage: list[BagError],
+                  inside: _Window) -> None:
     """Count and name what was lost: unpaired images, frames without camera_info, undecodable
     messages (the first few named), damage. In a window, only the images stamped inside it."""
-    for side, name in (('l', 'left'), ('r', 'right')):
-        stamps = [s for s in pairer.unmatched()[side] if inside.holds(s)]
+    for stream, name in (('left_image', 'left'), ('right_image', 'right')):
+        stamps = sorted(s for s in run.unmatched[stream] if inside.holds(s))
         if stamps:
             summary.failures += len(stamps)
             summary.errors.append(
                 f'{len(stamps)} {name} images had no partner with a matching stamp '
                 f'(first at {stamps[0]} ns); use --slop to pair approximately')
-    summary.failures += len(pairer.errors) + len(decode_errors)
-    summary.errors.extend(pairer.errors)
+    if summary.camera_info_missing:
+        summary.errors.append(f'{summary.camera_info_missing} frames had no camera_info: '
+                              f'written without depth and cloud (f = t = 0)')
+    decode_errors = run.decode_errors
+    summary.failures += len(decode_errors)
     summary.errors.extend(str(err) for err in decode_errors[:_MAX_LISTED_DECODE_ERRORS])
     if len(decode_errors) > _MAX_LISTED_DECODE_ERRORS:
         summary.errors.append(f'{len(decode_errors) - _MAX_LISTED_DECODE_ERRORS} more '
                               f'messages could not be decoded')
     summary.errors.extend(str(err) for err in damage)
-
-
-def _process(backend: Any, frame: Frame, options: ProcessOptions, stereo: StereoTopics,
-             writer: BagWriter, summary: ProcessSummary, log: Callable[[str], None]) -> None:
-    start = time.perf_counter()
-
-    def rescaled(message: str) -> None:
-        summary.float_rescaled += 1
-        if summary.float_rescaled == 1:  # once per bag; the count is in the summary line
-            log(f'warning: frame at stamp {frame.stamp_ns} ns: {message} (and every such '
-                f'frame after it; publish float images in [0, 1], or mono8 / mono16)')
-
-    try:
-        outputs, _ = process_frame(backend, frame, options, rescaled)
-    except (OrstereoError, ValueError) as err:
-        summary.failures += 1
-        log(f'frame at stamp {frame.stamp_ns} ns failed: {err}')
-        return
-    with signals_held():  # all outputs of a frame, or none of them, and the count with them
-        for name, msg in outputs.items():
-            writer.write(stereo.output(name), msg, frame.stamp_ns)
-        summary.seconds.append(time.perf_counter() - start)
-        summary.frames += 1
-        # The marker counts what the bag holds at every moment a signal can stop it.
-        writer.custom_data[FRAMES_KEY] = str(summary.frames)
 
 
 def progress_bar(total: int | None, name: str, enabled: bool) -> Any:

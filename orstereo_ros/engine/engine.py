@@ -9,28 +9,29 @@ RRU + NLR per patch in batches of `patch_batch`, and blends the overlaps.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from orstereo_ros.engine import BACKENDS
 from orstereo_ros.engine.confidence import ConfidenceScales
-from orstereo_ros.engine.result import StereoResult, check_pair, to_rgb_float
+from orstereo_ros.engine.config import EngineConfig
+from orstereo_ros.engine.result import Retry, StereoResult, check_pair, to_rgb_float
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.engine.tiling import InputPadder, TilePlan
-from orstereo_ros.errors import CheckpointError, ConfigError
+from orstereo_ros.errors import CheckpointError, ConfigError, OutOfMemory
 from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo, ORStereoOutput
 from orstereo_ros.model.warp import resize_disparity, warp_by_disparity
 
+__all__ = ['EngineConfig', 'StereoEngine', 'default_weights_path']
+
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / 'weights'
 DEFAULT_WEIGHTS = 'orstereo_small.safetensors'
-PRECISIONS = {'fp32': torch.float32, 'fp16': torch.float16, 'bf16': torch.bfloat16}
-INITIALIZERS = ('network', 'sgbm')
+DTYPES = {'fp32': torch.float32, 'fp16': torch.float16, 'bf16': torch.bfloat16}
 
 
 def default_weights_path() -> Path:
@@ -38,100 +39,88 @@ def default_weights_path() -> Path:
     return WEIGHTS_DIR / DEFAULT_WEIGHTS
 
 
-@dataclass(frozen=True)
-class EngineConfig:
-    """Inference settings (all changeable between frames with `StereoEngine.configure`).
-
-    Attributes:
-        phase1_width: width of the phase-1 pass; narrower inputs run phase 1 only.
-        patch_size: phase-2 patch side, a multiple of 32.
-        patch_overlap: overlap between neighbouring patches, pixels.
-        phase1_iterations, phase2_iterations: RRU iterations in each phase.
-        patch_batch: patches per forward in phase 2 (bounds peak memory).
-        two_phase: False stops after phase 1 and upsamples (the phase-1-only baseline).
-        initializer: 'sgbm' (OpenCV SGBM on the phase-1 pair, then refined by RRU + NLR; the
-            default, DESIGN.md §5) or 'network' (the network's own BDE + BME).
-        max_disparity: full-resolution disparity range for the sgbm initializer.
-    """
-
-    phase1_width: int = 1024
-    patch_size: int = 512
-    patch_overlap: int = 32
-    phase1_iterations: int = 4
-    phase2_iterations: int = 4
-    patch_batch: int = 4
-    two_phase: bool = True
-    initializer: str = 'sgbm'
-    max_disparity: int = 256
-
-    def __post_init__(self) -> None:
-        if self.phase1_width < 64 or self.phase1_width % SIZE_MULTIPLE:
-            raise ConfigError(f'phase1_width must be a multiple of {SIZE_MULTIPLE} and >= 64, '
-                              f'got {self.phase1_width}')
-        if self.patch_size < 64 or self.patch_size % SIZE_MULTIPLE:
-            raise ConfigError(f'patch_size must be a multiple of {SIZE_MULTIPLE} and >= 64, '
-                              f'got {self.patch_size}')
-        if not 0 <= self.patch_overlap <= self.patch_size // 2:
-            raise ConfigError(f'patch_overlap must be in [0, patch_size/2={self.patch_size // 2}]'
-                              f', got {self.patch_overlap}')
-        for name in ('phase1_iterations', 'phase2_iterations', 'patch_batch'):
-            if getattr(self, name) < 1:
-                raise ConfigError(f'{name} must be >= 1, got {getattr(self, name)}')
-        if self.initializer not in INITIALIZERS:
-            raise ConfigError(f'initializer must be one of {INITIALIZERS}, got '
-                              f'{self.initializer!r}')
-        if self.max_disparity < 1:
-            raise ConfigError(f'max_disparity must be >= 1, got {self.max_disparity}')
-
-
 def resolve_device(device: str) -> torch.device:
-    """'auto' | 'cuda' | 'cuda:N' | 'cpu' -> torch.device (auto falls back to CPU)."""
+    """EngineConfig.device -> torch.device ('auto' falls back to CPU).
+
+    Raises:
+        ConfigError: CUDA requested but not available.
+    """
     if device == 'auto':
         return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
     if device.startswith('cuda') and not torch.cuda.is_available():
         raise ConfigError(f'device {device!r} requested but CUDA is not available')
-    if not (device == 'cpu' or device.startswith('cuda')):
-        raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda[:N]', got {device!r}")
     return torch.device(device)
 
 
 class StereoEngine:
-    """Owns the model, device, precision and the two-phase procedure."""
+    """The learned backends (StereoBackend): owns the model, device, precision and the
+    two-phase procedure.
+
+    Args:
+        model: the network (moved to the config's device).
+        config: the settings (default EngineConfig()); `settings` change it (e.g. device='cpu').
+        name: the backend's name (orstereo, orstereo_phase1).
+    """
 
     def __init__(self, model: ORStereo, config: EngineConfig | None = None,
-                 device: str = 'auto', precision: str = 'fp32', name: str = 'orstereo') -> None:
-        if precision not in PRECISIONS:
-            raise ConfigError(f'precision must be one of {sorted(PRECISIONS)}, got {precision!r}')
+                 name: str = 'orstereo', **settings: Any) -> None:
         self.name = name
-        self.config = config or EngineConfig()
-        self.device = resolve_device(device)
+        self.config = (config or EngineConfig()).replace(**settings)
+        self.device = resolve_device(self.config.device)
         # Reduced precision only on CUDA; on CPU the engine runs fp32.
-        self.precision = precision if self.device.type == 'cuda' else 'fp32'
+        self.precision = self.config.precision if self.device.type == 'cuda' else 'fp32'
         self.model = model.to(self.device).eval()
         self._sgbm: SgbmBackend | None = None
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path | None = None, **kwargs: Any) -> StereoEngine:
-        """Load weights (default: the shipped ones) and build an engine."""
-        path = Path(path) if path else default_weights_path()
+    def from_checkpoint(cls, path: str | Path | None = None, config: EngineConfig | None = None,
+                        name: str = 'orstereo', **settings: Any) -> StereoEngine:
+        """Load weights (`path`, else the config's weights, else the shipped ones) and build an
+        engine."""
+        config = (config or EngineConfig()).replace(**settings)
+        path = Path(path or config.weights or default_weights_path())
         if not path.is_file():
             raise CheckpointError(f'weights file not found: {path}')
         model, _ = load_checkpoint(path)
-        return cls(model, **kwargs)
+        return cls(model, config, name=name)
 
     def configure(self, **changes: Any) -> None:
-        """Change EngineConfig fields (validated) for the next frame."""
-        self.config = replace(self.config, **changes)
+        """Change live settings (EngineConfig.reconfigure) for the next frame."""
+        self.config = self.config.reconfigure(**changes)
 
     # numpy API ------------------------------------------------------------------------------
     def infer(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
-        """Rectified pair -> StereoResult at full resolution (see StereoBackend.infer)."""
+        """Rectified pair -> StereoResult at full resolution (see StereoBackend.infer).
+
+        On CUDA out-of-memory the frame is run again with half the patch_batch (down to 1),
+        which stays in the config; StereoResult.retries lists each halving.
+        """
         check_pair(left, right)
+        retries: list[Retry] = []
+        while True:
+            try:
+                result = self._infer_pair(left, right)
+            except torch.cuda.OutOfMemoryError as err:
+                batch = self.config.patch_batch
+                if batch <= 1:
+                    raise OutOfMemory(f'CUDA out of memory at patch_batch 1: {err}',
+                                      tuple(retries)) from err
+                if self.device.type == 'cuda':
+                    torch.cuda.empty_cache()
+                self.config = self.config.replace(patch_batch=batch // 2)
+                retries.append(Retry('out_of_memory', 'patch_batch', batch, batch // 2,
+                                     f'CUDA out of memory at patch_batch {batch}; retrying '
+                                     f'with patch_batch {batch // 2}'))
+            else:
+                result.retries = tuple(retries)
+                return result
+
+    def _infer_pair(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
         t0 = time.perf_counter()
-        lt = torch.from_numpy(np.ascontiguousarray(to_rgb_float(left).transpose(2, 0, 1)))
-        rt = torch.from_numpy(np.ascontiguousarray(to_rgb_float(right).transpose(2, 0, 1)))
-        lt, rt = lt[None].to(self.device), rt[None].to(self.device)
-        disp, occ, update, timings = self._infer_parts(lt, rt)
+        host = to_rgb_float(left), to_rgb_float(right)
+        lt, rt = (torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
+                  .to(self.device) for x in host)
+        disp, occ, update, timings = self._infer_parts(lt, rt, host)
         conf = self._confidence(lt, rt, disp, occ, update)
         out_d = disp[0, 0].float().cpu().numpy()
         out_o = occ[0, 0].float().cpu().numpy()
@@ -161,7 +150,7 @@ class StereoEngine:
     def _autocast(self) -> Any:
         if self.precision == 'fp32':
             return torch.autocast(self.device.type, enabled=False)
-        return torch.autocast(self.device.type, dtype=PRECISIONS[self.precision])
+        return torch.autocast(self.device.type, dtype=DTYPES[self.precision])
 
     @torch.inference_mode()
     def infer_torch(self, left: torch.Tensor, right: torch.Tensor
@@ -171,9 +160,12 @@ class StereoEngine:
         return disp, occ, timings
 
     @torch.inference_mode()
-    def _infer_parts(self, left: torch.Tensor, right: torch.Tensor
+    def _infer_parts(self, left: torch.Tensor, right: torch.Tensor,
+                     host: tuple[np.ndarray, np.ndarray] | None = None
                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
-        """infer_torch, plus the size of the last RRU update (1,1,H,W), full-res px."""
+        """infer_torch, plus the size of the last RRU update (1,1,H,W), full-res px. `host`:
+        the same pair as (H, W, 3) float arrays, for the sgbm initializer (else it downloads
+        the phase-1 pair)."""
         cfg = self.config
         h, w = left.shape[-2:]
         timings: dict[str, float] = {}
@@ -187,7 +179,7 @@ class StereoEngine:
         else:
             small_l, small_r = left, right
         d1, o1, u1 = self._phase1(small_l, small_r, max_disparity=cfg.max_disparity
-                                  * small_l.shape[-1] / w, timings=timings)
+                                  * small_l.shape[-1] / w, timings=timings, host=host)
         self._sync()
         timings['phase1'] = time.perf_counter() - t
         if small_l.shape[-1] == w:
@@ -206,11 +198,12 @@ class StereoEngine:
         return disp, occ, update, timings
 
     def _phase1(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float,
-                timings: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                timings: dict[str, float], host: tuple[np.ndarray, np.ndarray] | None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg = self.config
         if cfg.initializer == 'sgbm':
             t = time.perf_counter()
-            d0, o0 = self._sgbm_init(left, right, max_disparity)
+            d0, o0 = self._sgbm_init(left, right, max_disparity, host)
             timings['sgbm_init'] = time.perf_counter() - t
             return self._refine_tiled(left, right, d0, o0, cfg.phase1_iterations)
         padder = InputPadder(*left.shape[-2:], multiple=SIZE_MULTIPLE)
@@ -219,18 +212,24 @@ class StereoEngine:
         return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float(),
                 padder.unpad(_last_update(out, out.disparity.shape[-2:])))
 
-    def _sgbm_init(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float
+    def _sgbm_init(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float,
+                   host: tuple[np.ndarray, np.ndarray] | None
                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """SGBM on the phase-1 pair, on host arrays (`host` resized to the phase-1 size, or
+        the pair downloaded when there is none); disparity and occlusion are uploaded once."""
         num = int(np.ceil(max(max_disparity, 16) / 16.0)) * 16
         if self._sgbm is None or self._sgbm.config.max_disparity != num:
             # no strict-uniqueness pass: only SGBM's disparity and occlusion are used here
             self._sgbm = SgbmBackend(SgbmConfig(max_disparity=num, strict_uniqueness_ratio=0))
-        to_np = [(x[0].permute(1, 2, 0).float().cpu().numpy() * 255 + 0.5).astype(np.uint8)
-                 for x in (left, right)]
-        res = self._sgbm.infer(*to_np)
-        d = torch.from_numpy(res.disparity)[None, None].to(self.device)
-        o = torch.from_numpy(res.occlusion)[None, None].to(self.device)
-        return d, o
+        h, w = left.shape[-2:]
+        if host is None:
+            pair = [x[0].permute(1, 2, 0).float().cpu().numpy() for x in (left, right)]
+        else:
+            pair = [x if x.shape[:2] == (h, w) else
+                    cv2.resize(x, (w, h), interpolation=cv2.INTER_AREA) for x in host]
+        res = self._sgbm.infer(*pair)
+        both = torch.from_numpy(np.stack([res.disparity, res.occlusion]))[None].to(self.device)
+        return both[:, :1], both[:, 1:]
 
     def _refine_tiled(self, left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
                       o_init: torch.Tensor, iters: int
@@ -266,31 +265,11 @@ class StereoEngine:
 
 
 def _last_update(out: ORStereoOutput, size: tuple[int, int]) -> torch.Tensor:
-    """|disparity change of the last RRU iteration|, level-1 -> level-0 px, at `size`
+    """|disparity change of the last RRU iteration|, RRU-level -> level-0 px, at `size`
     (zeros after a single iteration: there is no previous one to compare with)."""
     its = out.d1_iterations
     if len(its) < 2:
         return torch.zeros_like(out.disparity, dtype=torch.float32)
     step = (its[-1] - its[-2]).float().abs()
-    return F.interpolate(step, size=size, mode='bilinear', align_corners=False) * 2.0
-
-
-def _orstereo_factory(two_phase: bool, name: str):
-    def factory(weights: str | None = None, device: str = 'auto', precision: str = 'fp32',
-                phase1_width: int = 1024, patch_size: int = 512, patch_overlap: int = 32,
-                rru_iterations: int | tuple[int, int] = 4, patch_batch: int = 4,
-                max_disparity: int = 256, initializer: str = 'sgbm', **_: Any
-                ) -> StereoEngine:
-        n1, n2 = (rru_iterations, rru_iterations) if isinstance(rru_iterations, int) \
-            else tuple(rru_iterations)
-        cfg = EngineConfig(phase1_width=phase1_width, patch_size=patch_size,
-                           patch_overlap=patch_overlap, phase1_iterations=n1,
-                           phase2_iterations=n2, patch_batch=patch_batch, two_phase=two_phase,
-                           initializer=initializer, max_disparity=max_disparity)
-        return StereoEngine.from_checkpoint(weights or None, config=cfg, device=device,
-                                            precision=precision, name=name)
-    return factory
-
-
-BACKENDS['orstereo'] = _orstereo_factory(True, 'orstereo')
-BACKENDS['orstereo_phase1'] = _orstereo_factory(False, 'orstereo_phase1')
+    factor = out.disparity.shape[-1] / step.shape[-1]
+    return F.interpolate(step, size=size, mode='bilinear', align_corners=False) * factor

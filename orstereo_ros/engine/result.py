@@ -1,13 +1,26 @@
-"""What every stereo backend returns, and the interface they share."""
+"""What every stereo backend is (StereoBackend, the contract) and returns (StereoResult)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.errors import InputError
+
+
+@dataclass(frozen=True)
+class Retry:
+    """A setting the backend changed itself to finish a frame, e.g. patch_batch halved after
+    CUDA out-of-memory (the backend's config holds the new value from then on)."""
+
+    reason: str  # 'out_of_memory'
+    setting: str
+    previous: Any
+    value: Any
+    message: str
 
 
 @dataclass
@@ -23,18 +36,35 @@ class StereoResult:
         confidence: (H, W) float32 in [0, 1], higher = the disparity is more likely right
             (engine.confidence); None from a backend that computes none (then
             confidence.confidence_of uses 1 - occlusion).
+        retries: what the backend changed and ran again to produce this result, in order.
     """
 
     disparity: np.ndarray
     occlusion: np.ndarray
     timings: dict[str, float] = field(default_factory=dict)
     confidence: np.ndarray | None = None
+    retries: tuple[Retry, ...] = ()
 
 
 class StereoBackend(Protocol):
-    """A stereo matcher: numpy in, numpy out."""
+    """What every backend is: callers use these members only (no probing for others).
+
+    Attributes:
+        name: its name in BACKENDS.
+        config: its settings now (after configure, and after changes it made itself, which
+            StereoResult.retries report).
+        device: where it runs; str() of it is shown ('cpu', 'cuda:0', 'cpu (OpenCV)').
+    """
 
     name: str
+    config: EngineConfig
+
+    @property
+    def device(self) -> object: ...
+
+    def configure(self, **changes: Any) -> None:
+        """Apply live EngineConfig changes for the next frame (EngineConfig.reconfigure)."""
+        ...
 
     def infer(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
         """Estimate disparity and occlusion for a rectified pair.
@@ -42,6 +72,9 @@ class StereoBackend(Protocol):
         Args:
             left, right: (H, W) or (H, W, 3) RGB images, uint8, uint16 or float
                 (floats in [0, 1]); same size.
+        Raises:
+            InputError: a pair that cannot be used.
+            OutOfMemory: the device ran out of memory at the smallest patch_batch.
         """
         ...
 

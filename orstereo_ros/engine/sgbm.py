@@ -1,14 +1,18 @@
-"""OpenCV SGBM (3-way) behind the StereoBackend interface: baseline and weight-free fallback."""
+"""OpenCV SGBM (3-way): the matcher (SgbmBackend, also the learned engine's initializer and
+training's) and the 'sgbm' backend behind the StereoBackend contract (SgbmEngine): baseline and
+weight-free fallback."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 
 from orstereo_ros.engine.confidence import combine, lr_factor
+from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.result import StereoResult, check_pair, to_gray_u8
 from orstereo_ros.errors import ConfigError
 
@@ -55,7 +59,8 @@ def fill_holes_rowwise(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 class SgbmBackend:
-    """Dense SGBM disparity with occlusion from a left-right consistency check."""
+    """Dense SGBM disparity with occlusion from a left-right consistency check (the matcher;
+    the registered backend is SgbmEngine)."""
 
     name = 'sgbm'
 
@@ -132,3 +137,25 @@ class SgbmBackend:
         unique = np.float32(1.0) if strict is None else np.where(strict, 1.0, 0.6)
         matched = combine(lr_factor(lr_diff, self.config.lr_tolerance), unique)
         return np.where(good, matched, np.float32(0.05)).astype(np.float32)
+
+
+class SgbmEngine:
+    """The 'sgbm' backend: SgbmBackend with the EngineConfig's max_disparity (its other
+    settings are kept unused, so that one config serves every backend)."""
+
+    name = 'sgbm'
+    device = 'cpu (OpenCV)'
+
+    def __init__(self, config: EngineConfig | None = None) -> None:
+        self.config = config or EngineConfig()
+        self._matcher = SgbmBackend(SgbmConfig(max_disparity=self.config.max_disparity))
+
+    def configure(self, **changes: Any) -> None:
+        """See StereoBackend.configure."""
+        self.config = self.config.reconfigure(**changes)
+        if self._matcher.config.max_disparity != self.config.max_disparity:
+            self._matcher = SgbmBackend(SgbmConfig(max_disparity=self.config.max_disparity))
+
+    def infer(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
+        """See SgbmBackend.infer."""
+        return self._matcher.infer(left, right)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from orstereo_ros.engine.config import overlap_problem
 from orstereo_ros.errors import ConfigError
 
 
@@ -39,9 +40,10 @@ class TilePlan:
     def __post_init__(self) -> None:
         if self.patch < 1:
             raise ConfigError(f'patch size must be positive, got {self.patch}')
-        if not 0 <= self.overlap < self.patch // 2 + 1:
-            raise ConfigError(f'patch overlap must be in [0, {self.patch // 2}], got '
-                              f'{self.overlap}')
+        reason = overlap_problem(self.patch, self.overlap) if self.overlap >= 0 else \
+            f'patch_overlap: expected a value >= 0, got {self.overlap}'
+        if reason is not None:
+            raise ConfigError(reason)
 
     @property
     def padded_size(self) -> tuple[int, int]:

@@ -1,4 +1,5 @@
-"""stereo_node statistics (thread-safe counters, rates, timings) and their DiagnosticStatus."""
+"""stereo_node statistics (thread-safe counters, rates, timings) and its DiagnosticStatus
+(docs/NODE.md, Diagnostics)."""
 
 from __future__ import annotations
 
@@ -6,11 +7,14 @@ import collections
 import threading
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
-__all__ = ['NodeStats', 'RateMeter', 'make_status']
+__all__ = ['NodeReport', 'NodeStats', 'RateMeter', 'make_status', 'stereo_status']
+
+TIME_JUMP_DIAGNOSTICS_S = 10.0  # the status is WARN for this long after a time jump
 
 
 class RateMeter:
@@ -122,3 +126,89 @@ def make_status(name: str, hardware_id: str, level: bytes, message: str,
     status.hardware_id = hardware_id
     status.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
     return status
+
+
+@dataclass(frozen=True)
+class NodeReport:
+    """What the node's status says besides NodeStats and the synchronizer's counters.
+
+    time_jump: (the last TimeJump, the monotonic time it happened), or None.
+    """
+
+    name: str
+    backend: str
+    device: str
+    fallback: str
+    subscribed: bool
+    worker_alive: bool
+    sync_failures: int
+    patch_batch: int | None = None
+    time_jump: tuple[Any, float] | None = None
+
+
+def _status_values(report: NodeReport, snap: Mapping[str, Any], latency: Mapping[str, float],
+                   sync: Mapping[str, int]) -> dict[str, Any]:
+    """The status key/values, in the documented order."""
+    values: dict[str, Any] = {
+        'backend': report.backend, 'device': report.device,
+        'backend fallback': report.fallback or 'none',
+        'input rate (Hz)': snap['input_rate_hz'], 'output rate (Hz)': snap['output_rate_hz'],
+    }
+    for key, ms in sorted(snap['timings_ms'].items()):
+        values[f'inference {key} (ms)'] = ms
+    values.update({
+        'latency (ms)': snap['latency_ms'] if snap['latency_ms'] is not None else 0.0,
+        'latency mean (ms)': latency['mean'], 'latency max (ms)': latency['max'],
+        'stamp age (ms)': snap['stamp_age_ms'] or 0.0,
+        'images received': snap['images_received'],
+        'camera_infos received': snap['infos_received'],
+        'sets matched': sync['matched'], 'sets processed': snap['processed'],
+        'dropped sets': sync['replaced'], 'sync failures': report.sync_failures,
+        'time jumps back': sync['time_jumps'], 'bad input': snap['bad_input'],
+        'engine failures': snap['engine_failures'], 'oom retries': snap['oom_retries'],
+        'camera_info missing': snap['camera_info_missing'],
+        'float images rescaled': snap['float_rescaled'], 'subscribed': report.subscribed,
+    })
+    for reason, count in sorted(snap['bad_input_reasons'].items()):
+        values[f'bad input: {reason}'] = count
+    for reason, count in sorted(snap['engine_failure_reasons'].items()):
+        values[f'engine failure: {reason}'] = count
+    if report.patch_batch is not None:
+        values['patch_batch (effective)'] = report.patch_batch
+    if report.time_jump is not None:
+        values['last time jump back (s)'] = report.time_jump[0].seconds
+    return values
+
+
+def _problems(report: NodeReport, snap: Mapping[str, Any], now: float) -> list[str]:
+    """What makes the status WARN (empty: OK)."""
+    problems = []
+    if report.fallback:
+        problems.append(f'fallback: {report.fallback}')
+    if snap['engine_failures'] or snap['bad_input']:
+        problems.append(f'{snap["bad_input"]} bad input set(s), '
+                        f'{snap["engine_failures"]} engine failure(s)')
+    if snap['float_rescaled']:
+        problems.append(f'{snap["float_rescaled"]} float pair(s) outside [0, 1] rescaled')
+    if report.time_jump is not None:
+        jump, at = report.time_jump
+        age = now - at
+        if age < TIME_JUMP_DIAGNOSTICS_S:
+            problems.append(f'stamps jumped back {jump.seconds:.3f} s on {jump.stream} '
+                            f'{age:.1f} s ago: synchronizer reset')
+    return problems
+
+
+def stereo_status(report: NodeReport, stats: NodeStats, sync: Mapping[str, int],
+                  now: float | None = None) -> DiagnosticStatus:
+    """The node's DiagnosticStatus: OK; WARN on a fallback, counted faults, rescaled floats
+    and for TIME_JUMP_DIAGNOSTICS_S after a time jump; ERROR once the worker stopped."""
+    now = time.monotonic() if now is None else now
+    snap = stats.snapshot()
+    values = _status_values(report, snap, stats.latency_summary(), sync)
+    problems = _problems(report, snap, now)
+    level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+    message = '; '.join(problems) or 'ok'
+    if not report.worker_alive:
+        level, message = DiagnosticStatus.ERROR, 'inference worker stopped'
+    return make_status(report.name, report.device, level, message, values)

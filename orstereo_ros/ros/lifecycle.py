@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from orstereo_ros.engine.result import StereoBackend
+from orstereo_ros.ros import params as P
 from orstereo_ros.ros.node import StereoNode
 
 __all__ = ['StereoLifecycleNode']
@@ -30,9 +30,7 @@ class StereoLifecycleNode(StereoNode, LifecycleNode):
                  backend: StereoBackend | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, backend=backend, **kwargs)
         self.autostart = bool(self.declare_parameter(
-            'autostart', False, ParameterDescriptor(
-                description='configure and activate at start, without lifecycle service '
-                            'calls', read_only=True)).value)
+            P.AUTOSTART.name, P.AUTOSTART.default, P.descriptor(P.AUTOSTART)).value)
         if self.autostart:
             self.trigger_configure()
             self.trigger_activate()

@@ -1,9 +1,10 @@
 """StereoNode: rectified stereo pair in, DisparityImage, depth, occlusion, PointCloud2 and
 /diagnostics out (docs/NODE.md).
 
-Callbacks only queue messages into the synchronizer; the engine runs in an InferenceWorker
-thread that always takes the newest matched set, so the executor never blocks and a slow
-model drops old sets (counted) instead of building a backlog.
+Callbacks only queue messages into the synchronizer (ros/sync.py, which also caches the
+camera_infos); the engine runs in an InferenceWorker thread that always takes the newest
+matched set, so the executor never blocks and a slow model drops old sets (counted) instead
+of building a backlog. Each set goes through ros/frame.py, the pipeline process_bag shares.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -33,59 +33,34 @@ from rclpy.qos import (
     qos_profile_system_default,
 )
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
-from std_msgs.msg import Header
-from stereo_msgs.msg import DisparityImage
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from orstereo_ros.engine import create_backend
-from orstereo_ros.engine.confidence import confidence_of
-from orstereo_ros.engine.result import StereoBackend, StereoResult
-from orstereo_ros.engine.sgbm import SgbmBackend
+from orstereo_ros.engine import StereoBackend, create_backend
 from orstereo_ros.errors import InputError, OrstereoError
-from orstereo_ros.geometry import StereoGeometry
 from orstereo_ros.ros import params as P
-from orstereo_ros.ros.diagnostics import NodeStats, make_status
-from orstereo_ros.ros.image_codec import (
-    image_to_rgb,
-    is_compressed,
-    make_header,
-    numpy_to_image,
-    scale_float_pair,
-    stereo_image_to_array,
-)
-from orstereo_ros.ros.messages import (
-    camera_info_with_header,
-    make_depth_image,
-    make_disparity_image,
-    make_point_cloud,
+from orstereo_ros.ros.colour import COLOUR_INPUT, ColourCache
+from orstereo_ros.ros.diagnostics import NodeReport, NodeStats, stereo_status
+from orstereo_ros.ros.frame import (
+    OUTPUTS,
+    DecodedFrame,
+    EngineFailure,
+    EngineNonFiniteError,
+    FrameError,
+    FrameResult,
+    OutputSettings,
+    build_outputs,
+    check_result,
+    decode_frame,
+    run_backend,
 )
 from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer, TimeJump, stamp_ns
-from orstereo_ros.ros.worker import (
-    InferenceWorker,
-    free_cuda_cache,
-    infer_with_oom_retry,
-    oom_error_types,
-)
-from orstereo_ros.visualize import colorize_disparity
+from orstereo_ros.ros.worker import InferenceWorker, free_cuda_cache
 
-__all__ = ['OUTPUTS', 'BadInput', 'StereoNode']
+__all__ = ['OUTPUTS', 'StereoNode']
 
-# output name -> (topic, message type); all relative, so namespaces and remaps apply.
-OUTPUTS: dict[str, tuple[str, type]] = {
-    'disparity': ('disparity', DisparityImage),
-    'depth': ('depth/image_rect', Image),  # REP 118, with depth/camera_info as its sibling
-    'depth_info': ('depth/camera_info', CameraInfo),
-    'occlusion': ('occlusion', Image),
-    'occlusion_probability': ('occlusion_probability', Image),
-    'points2': ('points2', PointCloud2),
-    'confidence': ('confidence', Image),
-    'disparity_color': ('disparity/image_color', Image),
-}
 INPUTS = (('left_image', 'left/image_rect', Image), ('right_image', 'right/image_rect', Image),
           ('left_info', 'left/camera_info', CameraInfo),
           ('right_info', 'right/camera_info', CameraInfo))
-# The point cloud's colour, as stereo_image_proc's point_cloud_node (used when published).
-COLOUR_INPUT = 'left/image_rect_color'
 
 
 def input_topics(transport: str) -> tuple[tuple[str, str, type], ...]:
@@ -98,9 +73,8 @@ def input_topics(transport: str) -> tuple[tuple[str, str, type], ...]:
                  for stream, topic, msg_type in INPUTS)
 WARN_PERIOD_S = 5.0  # throttle: one warning per reason per period (with the count since)
 DIAGNOSTICS_PERIOD_S = 1.0
-CAMERA_INFO_WAIT_S = 0.2  # cache_camera_info: longest wait for a camera_info still in flight
+CAMERA_INFO_WAIT_S = 0.2  # longest wait for a camera_info (or colour image) still in flight
 TIME_JUMP_WARN_PERIOD_S = 1.0  # time jumps: one warning per jump, at most one per second
-TIME_JUMP_DIAGNOSTICS_S = 10.0  # /diagnostics is WARN for this long after a time jump
 FINISH_TIMEOUT_S = 30.0  # shutdown: longest wait for the set in flight
 ACK_TIMEOUT_S = 5.0  # shutdown: longest wait for reliable subscribers to acknowledge it
 
@@ -118,14 +92,6 @@ def publisher_qos() -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
-
-
-class BadInput(InputError):
-    """A set the node drops, with the counter `reason` it is counted under."""
-
-    def __init__(self, reason: str, message: str) -> None:
-        super().__init__(message)
-        self.reason = reason
 
 
 class StereoNode(Node):
@@ -159,31 +125,23 @@ class StereoNode(Node):
         self.backend: StereoBackend | None = None
         if not self.MANAGED:
             self.load_backend()
+        self._cache_info = bool(self._values['cache_camera_info'])
         self.sync = StereoSynchronizer(
             queue_size=self._values['queue_size'],
             approximate=self._values['approximate_sync'],
             slop=self._values['approximate_sync_tolerance_seconds'],
-            on_time_jump=self._on_time_jump)
+            on_time_jump=self._on_time_jump, cache_camera_info=self._cache_info,
+            info_wait=CAMERA_INFO_WAIT_S)
         self.last_time_jump: tuple[TimeJump, float] | None = None  # (jump, monotonic s)
         # The worker holds _ros_lock around its rclpy calls; close() takes it to set _closed,
         # after which the worker makes none (the context may be gone).
         self._ros_lock = threading.RLock()
         self._closed = False
-        self._cache_info = bool(self._values['cache_camera_info'])
-        # cache_camera_info: recent infos per side by stamp (the newest last)
-        self._infos: dict[str, collections.OrderedDict[int, CameraInfo]] = {
-            'left': collections.OrderedDict(), 'right': collections.OrderedDict()}
-        # The worker may wait briefly for a camera_info that is still on its way (topics are
-        # not ordered across each other); after one timeout it stops waiting until an info
-        # with a matching stamp shows up again, so a missing info costs no latency per frame.
-        self._info_arrived = threading.Condition(self._lock)
-        self._info_wait_ok = {'left': True, 'right': True}
         self._arrivals: collections.OrderedDict[tuple[str, int], float] = \
             collections.OrderedDict()
-        self._cloud_published = 0.0
         self._transport = str(self._values['image_transport'])
-        # Colour images for the cloud from COLOUR_INPUT, by stamp (the newest last).
-        self._colours: collections.OrderedDict[int, Any] = collections.OrderedDict()
+        # Colour images for the cloud from COLOUR_INPUT, by stamp.
+        self.colours = ColourCache(self._warn)
         self._colour_sub: Any = None
 
         self.pubs = {}
@@ -250,16 +208,9 @@ class StereoNode(Node):
         return stopped
 
     def _build_backend(self) -> StereoBackend:
-        v = self._values
-        name = v['backend']
-        options = dict(weights=v['weights'] or None, device=v['device'],
-                       precision=v['precision'], phase1_width=v['phase1_width'],
-                       patch_size=v['patch_size'], patch_overlap=v['patch_overlap'],
-                       rru_iterations=P.iterations(v['rru_iterations']),
-                       patch_batch=v['patch_batch'],
-                       max_disparity=P.disparity_window(v)[1], initializer=v['initializer'])
+        name, config = self._values['backend'], P.engine_config(self._values)
         try:
-            return create_backend(name, **options)
+            return create_backend(name, config)
         except Exception as err:  # noqa: BLE001  (any backend that fails to build falls back)
             if name == 'sgbm':
                 raise
@@ -267,18 +218,17 @@ class StereoNode(Node):
                                                ValueError)) else f'{type(err).__name__}: {err}'
             self.fallback_reason = f'{name} unavailable ({why}); using sgbm'
             self.get_logger().warning(f'backend {self.fallback_reason}')
-            return create_backend('sgbm', max_disparity=P.disparity_window(v)[1])
+            return create_backend('sgbm', config)
 
     @property
     def backend_name(self) -> str:
         if self.backend is None:
             return 'none (not configured)'
-        return str(getattr(self.backend, 'name', type(self.backend).__name__))
+        return self.backend.name
 
     @property
     def device(self) -> str:
-        device = getattr(self.backend, 'device', None)
-        return 'cpu (OpenCV)' if device is None else str(device)
+        return 'none' if self.backend is None else str(self.backend.device)
 
     def _matched_callbacks(self) -> PublisherEventCallbacks:
         return PublisherEventCallbacks(matched=lambda _status: self._update_subscriptions())
@@ -327,7 +277,7 @@ class StereoNode(Node):
                     self.destroy_subscription(sub)
                 self._subs = []
                 self._colour_sub = None
-                self._colours.clear()
+                self.colours.clear()
 
     def _qos(self, default: Callable[[], QoSProfile]
              ) -> tuple[QoSProfile, QoSOverridingOptions | None]:
@@ -340,48 +290,19 @@ class StereoNode(Node):
     def _on_colour(self, msg: Any) -> None:
         """Cache a left colour image for the cloud (executor thread)."""
         try:
-            stamp = stamp_ns(msg)
+            self.colours.put(msg, stamp_ns(msg))
         except InputError as err:
             self._count_bad('stamp', str(err))
-            return
-        with self._lock:
-            self._colours.pop(stamp, None)
-            self._colours[stamp] = msg
-            while len(self._colours) > 16:
-                self._colours.popitem(last=False)
-            self._info_arrived.notify_all()
 
-    def _colour_for(self, found: StereoSet, left: np.ndarray) -> np.ndarray:
+    def _cloud_colour(self, frame: DecodedFrame) -> np.ndarray | None:
         """The cloud's colour: the left/image_rect_color image of the set's stamp while that
-        topic has a publisher (waiting up to CAMERA_INFO_WAIT_S for it), else the left image."""
+        topic has a publisher (waiting up to CAMERA_INFO_WAIT_S for it); None = the left
+        image."""
         with self._lock:
             sub = self._colour_sub
-        if sub is None or self.count_publishers(sub.topic_name) == 0:
-            return left
-        deadline = time.monotonic() + CAMERA_INFO_WAIT_S
-        with self._lock:
-            while found.stamp_ns not in self._colours:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                self._info_arrived.wait(remaining)
-            msg = self._colours.get(found.stamp_ns)
-        if msg is None:
-            self._warn('colour_missing', f'no {COLOUR_INPUT} image with the stamp of the set '
-                       f'({found.stamp_ns} ns): cloud coloured from the left image')
-            return left
-        try:
-            colour = stereo_image_to_array(msg)
-        except InputError as err:
-            self._warn('colour_bad', f'{COLOUR_INPUT}: {err}; cloud coloured from the left '
-                       f'image')
-            return left
-        if colour.shape[:2] != left.shape[:2]:
-            self._warn('colour_bad', f'{COLOUR_INPUT}: {colour.shape[1]}x{colour.shape[0]} '
-                       f'does not fit the {left.shape[1]}x{left.shape[0]} pair; cloud '
-                       f'coloured from the left image')
-            return left
-        return colour
+        if frame.geometry is None or sub is None or self.count_publishers(sub.topic_name) == 0:
+            return None
+        return self.colours.colour_for(frame.stamp_ns, frame.left, CAMERA_INFO_WAIT_S)
 
     @property
     def subscribed(self) -> bool:
@@ -394,45 +315,45 @@ class StereoNode(Node):
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         with self._lock:
             current = dict(self._values)
-            engine = {}
             for param in parameters:
                 reason = P.check_change(param.name, param.value, current)
                 if reason is not None:
                     return SetParametersResult(successful=False, reason=reason)
-                current[param.name] = P.plain_value(param.value)
-                if param.name in P.ENGINE_PARAMS:
-                    engine[param.name] = current[param.name]
-                if param.name in P.DISPARITY_PARAMS:  # the backend searches up to the window
-                    engine['max_disparity'] = P.disparity_window(current)[1]
-            reason = self._check_engine(P.engine_changes(engine))
+                if param.name in P.SPECS or param.name in P.ALIASES:
+                    current.update(P.changed_values(param.name, param.value))
+            reason = self._check_engine(P.engine_changes(self._values, current))
         if reason is not None:
             return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
     def _check_engine(self, changes: Mapping[str, Any]) -> str | None:
-        config = getattr(self.backend, 'config', None)
-        if not changes or config is None:
+        """Why the backend would refuse `changes` (with those still pending); None if not."""
+        if not changes or self.backend is None:
             return None
-        if hasattr(self.backend, 'configure'):
-            return P.check_engine_config(config, {**self._pending_engine, **changes})
-        if 'max_disparity' in changes:  # sgbm
-            return P.check_engine_config(config, {'max_disparity': changes['max_disparity']})
+        try:
+            self.backend.config.reconfigure(**{**self._pending_engine, **changes})
+        except OrstereoError as err:
+            return str(err)
         return None
 
     def _after_set_parameters(self, parameters: list[Parameter]) -> None:
         resubscribe = False
+        aliased: dict[str, Any] = {}
         with self._lock:
             for param in parameters:
+                if param.name in P.ALIASES:
+                    aliased.update(P.expand_aliases({param.name: P.plain_value(param.value)},
+                                                    self.get_logger().warning))
                 if param.name not in P.SPECS:
                     continue
+                old = dict(self._values)
                 self._values[param.name] = P.plain_value(param.value)
-                if param.name in P.ENGINE_PARAMS:
-                    self._pending_engine.update(P.engine_changes({param.name: param.value}))
-                if param.name in P.DISPARITY_PARAMS:
-                    self._pending_engine['max_disparity'] = P.disparity_window(self._values)[1]
+                self._pending_engine.update(P.engine_changes(old, self._values))
                 if param.name in ('always_process', 'publish_point_cloud',
                                   'publish_occlusion_probability', 'publish_disparity_color'):
                     resubscribe = True
+        if aliased:  # the settings an alias stands for follow it (parameter events included)
+            self.set_parameters([Parameter(k, value=v) for k, v in aliased.items()])
         if resubscribe:
             self._update_subscriptions()
 
@@ -440,17 +361,24 @@ class StereoNode(Node):
         """Apply accepted engine parameters between frames (worker thread)."""
         with self._lock:
             changes, self._pending_engine = self._pending_engine, {}
-        if not changes:
-            return
-        if hasattr(self.backend, 'configure'):
+        if changes:
             self.backend.configure(**changes)
-        elif isinstance(self.backend, SgbmBackend) and 'max_disparity' in changes:
-            self.backend.config = replace(self.backend.config,
-                                          max_disparity=changes['max_disparity'])
+
+    def _follow_backend(self, name: str, value: Any) -> None:
+        """Set parameter `name` to what the backend now runs with (it changed it itself, e.g.
+        patch_batch after CUDA out-of-memory), unless a newer value is pending (worker
+        thread)."""
+        with self._lock:
+            if name in self._pending_engine or self._values.get(name) == value:
+                return
+        with self._ros_lock:
+            if not self._closed:
+                self.set_parameters([Parameter(name, value=value)])
 
     # -- input ------------------------------------------------------------------------------
 
     def _on_input(self, stream: str, msg: Any) -> None:
+        """Queue one input message into the synchronizer (executor thread)."""
         try:
             stamp = stamp_ns(msg)
         except InputError as err:
@@ -466,285 +394,100 @@ class StereoNode(Node):
                     self._arrivals.popitem(last=False)
             if side == 'left':
                 self.stats.input_rate.tick(now)
-            self.sync.add(stream, msg, stamp)
-            if self._cache_info:
-                # The info stream mirrors the image stamps, so only the images are matched;
-                # the worker picks the info (see _resolve_infos).
-                self.sync.add(f'{side}_info', None, stamp)
-        elif self._cache_info:
-            with self._lock:
-                cache = self._infos[side]
-                cache.pop(stamp, None)
-                cache[stamp] = msg
-                while len(cache) > 16:
-                    cache.popitem(last=False)
-                self._info_arrived.notify_all()
-        else:
-            self.sync.add(stream, msg, stamp)
+        self.sync.add(stream, msg, stamp)
 
     @property
     def has_camera_info(self) -> bool:
         """cache_camera_info: True once both sides' camera_info has been received."""
-        with self._lock:
-            return all(self._infos.values())
-
-    def _resolve_infos(self, found: StereoSet) -> StereoSet:
-        """cache_camera_info: the info with the image's stamp if received, else the newest."""
-        if not self._cache_info:
-            return found
-        picked = []
-        deadline = time.monotonic() + CAMERA_INFO_WAIT_S
-        with self._lock:
-            for side, image in (('left', found.left_image), ('right', found.right_image)):
-                cache = self._infos[side]
-                stamp = stamp_ns(image)
-                # Wait while this stamp's info may still be in flight (none newer received).
-                while stamp not in cache and self._info_wait_ok[side] and \
-                        (not cache or next(reversed(cache)) < stamp):
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        self._info_wait_ok[side] = False
-                        break
-                    self._info_arrived.wait(remaining)
-                info = cache.get(stamp)
-                if info is not None:
-                    self._info_wait_ok[side] = True
-                elif cache:
-                    info = next(reversed(cache.values()))
-                picked.append(info)
-        return found._replace(left_info=picked[0], right_info=picked[1])
+        return self.sync.has_camera_info
 
     # -- processing (worker thread) ---------------------------------------------------------
 
     def _process(self, found: StereoSet) -> None:
+        """One set: decode, run and build its outputs (ros/frame.py), then publish them."""
+        wanted = self._wanted_now()
+        if not wanted:
+            return
+        self._apply_engine_changes()
+        with self._lock:
+            v = dict(self._values)
+        settings = OutputSettings.from_params(v, P.disparity_window(v))
+        try:
+            frame = decode_frame(found)
+            self._note_frame(frame)
+            result = check_result(run_backend(self.backend, frame, self._on_oom_retry),
+                                  frame.left.shape[:2], settings.min_disparity)
+        except FrameError as err:
+            self._count_bad(err.reason, str(err))
+            return
+        except EngineFailure as err:
+            self._count_engine(err.reason, str(err))
+            return
+        self._note_result(result, frame.left.shape[:2])
+        # The cloud's colour may wait briefly for left/image_rect_color (outside _ros_lock).
+        colour = self._cloud_colour(frame) if 'points2' in wanted and settings.use_color \
+            else None
+        now_ns = self._publish(build_outputs(frame, result, settings, wanted, colour))
+        if now_ns is not None:
+            self._frame_done(found, result, now_ns)
+
+    def _wanted_now(self) -> set[str] | None:
+        """The outputs to make of the set taken; None (counted) when there is nothing to do:
+        the node is closing, or nothing listens."""
         with self._ros_lock:
             if self._closed:
                 self.stats.inc('abandoned_at_shutdown')
-                return
+                return None
             wanted = self.wanted_outputs() if self.backend is not None else set()
         if not wanted:
             self.stats.inc('no_subscriber')
-            return
-        self._apply_engine_changes()
-        found = self._resolve_infos(found)
-        with self._lock:
-            v = dict(self._values)
-        try:
-            left, right = self._decode(found)
-            geometry = self._geometry(found, left.shape[:2])
-        except BadInput as err:
-            self._count_bad(err.reason, str(err))
-            return
-        try:
-            result = infer_with_oom_retry(self.backend, left, right, self._on_oom_retry)
-        except oom_error_types() as err:
-            self._count_engine('out_of_memory', f'CUDA out of memory at patch_batch 1: {err}')
-            return
-        except Exception as err:  # noqa: BLE001  (an engine failure must not stop the node)
-            self._count_engine('exception', f'engine failed: {type(err).__name__}: {err}')
-            return
-        disparity, occlusion = self._checked_result(result, left.shape[:2])
-        if disparity is None:
-            return
-        low, high = P.disparity_window(v)
-        if low > 0:  # below min_disparity is invalid (DisparityImage.msg): 0, NaN depth / cloud
-            with np.errstate(invalid='ignore'):
-                disparity = np.where(disparity >= low, disparity, np.float32(np.nan))
-        confidence = self._checked_confidence(result, left.shape[:2])
-        header = make_header(found.left_image.header, frame_id=self._frame_id(found))
-        occluded = occlusion > v['occlusion_threshold']
-        # The cloud's colour (may wait briefly for left/image_rect_color; outside _ros_lock).
-        colour = self._colour_for(found, left) if 'points2' in wanted and v['use_color'] \
-            else None
+        return wanted
+
+    def _note_frame(self, frame: DecodedFrame) -> None:
+        """Count and warn what decoding found: a rescaled float pair, missing camera_info."""
+        if frame.rescaled is not None:
+            self.stats.inc('float_rescaled')
+            lo, hi = frame.rescaled
+            self._warn('float_range', f'{frame.encoding} images hold values in [{lo:.6g}, '
+                       f'{hi:.6g}], outside [0, 1]: both scaled to [0, 1] with one gain '
+                       f'(publish float images in [0, 1], or mono8 / mono16, to avoid this)')
+        if frame.missing_info:
+            self.stats.inc('camera_info_missing')
+            self._warn('camera_info_missing', f'no camera_info received on '
+                       f'{" and ".join(frame.missing_info)}: publishing disparity and '
+                       f'occlusion only (f = t = 0), no depth and no point cloud')
+
+    def _note_result(self, result: FrameResult, shape: tuple[int, int]) -> None:
+        """Count what the check of the engine's output repaired (the set is published)."""
+        if result.non_finite:
+            self._count_engine(EngineNonFiniteError.reason, f'engine returned '
+                               f'{result.non_finite} NaN/inf disparities; published as '
+                               f'invalid')
+        if result.confidence_shape is not None:
+            self._count_engine('bad_confidence_shape', f'engine returned confidence '
+                               f'{result.confidence_shape} for a {shape} pair; using 1 - '
+                               f'occlusion')
+
+    def _publish(self, messages: Mapping[str, Any]) -> int | None:
+        """Publish a set's messages; the node clock (ns) then, or None (counted) when a fast
+        shutdown went on without this set."""
         with self._ros_lock:
-            if self._closed:  # a fast shutdown went on without this set
+            if self._closed:
                 self.stats.inc('abandoned_at_shutdown')
-                return
-            self._publish(wanted, v, found, left, geometry, header, disparity, occlusion,
-                          occluded, confidence=confidence, colour=colour)
-            now_ns = self.get_clock().now().nanoseconds
+                return None
+            for key, msg in messages.items():
+                self.pubs[key].publish(msg)
+            return self.get_clock().now().nanoseconds
+
+    def _frame_done(self, found: StereoSet, result: FrameResult, now_ns: int) -> None:
+        """Record a published set: engine timings, latency from its images' arrival, age."""
         with self._lock:
             arrivals = [self._arrivals.pop((side, found.stamp_ns if side == 'left' else
                                             stamp_ns(found.right_image)), None)
                         for side in ('left', 'right')]
         arrived = max((a for a in arrivals if a is not None), default=None)
         latency = 0.0 if arrived is None else time.monotonic() - arrived
-        age = (now_ns - found.stamp_ns) * 1e-9
-        self.stats.frame_done(result.timings, latency, age)
-
-    def _decode_compressed(self, found: StereoSet) -> tuple[np.ndarray, np.ndarray]:
-        """image_transport compressed: decode both (a corrupt payload is `decode`), then check
-        that they agree as _decode does for raw images."""
-        images = []
-        for side, msg in (('left', found.left_image), ('right', found.right_image)):
-            try:
-                images.append(stereo_image_to_array(msg))
-            except InputError as err:
-                reason = 'encoding' if str(err).startswith('encoding') else 'decode'
-                raise BadInput(reason, f'{side} image: {err}') from err
-        left, right = images
-        if left.dtype != right.dtype or left.ndim != right.ndim:
-            raise BadInput('encoding_mismatch', f'left and right images decode differently: '
-                           f'left {left.dtype} x{left.shape[2:] or 1}, right {right.dtype} '
-                           f'x{right.shape[2:] or 1} ({found.left_image.format!r}, '
-                           f'{found.right_image.format!r})')
-        if left.shape[:2] != right.shape[:2]:
-            raise BadInput('size_mismatch', f'left and right images differ in size: left '
-                           f'{left.shape[1]}x{left.shape[0]}, right {right.shape[1]}x'
-                           f'{right.shape[0]}')
-        if min(left.shape[:2]) < 2:
-            raise BadInput('size_mismatch', f'image too small: {left.shape[1]}x{left.shape[0]}')
-        return left, right
-
-    def _decode(self, found: StereoSet) -> tuple[np.ndarray, np.ndarray]:
-        li, ri = found.left_image, found.right_image
-        if is_compressed(li) or is_compressed(ri):
-            return self._decode_compressed(found)
-        if li.encoding != ri.encoding:
-            raise BadInput('encoding_mismatch', f'left and right encodings differ: left '
-                           f'{li.encoding!r}, right {ri.encoding!r}')
-        if (li.height, li.width) != (ri.height, ri.width):
-            raise BadInput('size_mismatch', f'left and right images differ in size: left '
-                           f'{li.width}x{li.height}, right {ri.width}x{ri.height}')
-        if li.height < 2 or li.width < 2:
-            raise BadInput('size_mismatch', f'image too small: {li.width}x{li.height}')
-        images = []
-        for side, msg in (('left', li), ('right', ri)):
-            try:
-                img = image_to_rgb(msg)
-            except InputError as err:
-                reason = 'encoding' if 'encoding' in str(err).split(':')[0] else 'malformed'
-                raise BadInput(reason, f'{side} image: {err}') from err
-            if img.dtype.kind == 'f' and not np.isfinite(img).all():
-                bad = int(np.count_nonzero(~np.isfinite(img)))
-                raise BadInput('non_finite', f'{side} image ({msg.encoding}): {bad} NaN/inf '
-                               f'pixels')
-            images.append(img)
-        left, right, observed = scale_float_pair(images[0], images[1])
-        if observed is not None:
-            self.stats.inc('float_rescaled')
-            lo, hi = observed
-            self._warn('float_range', f'{li.encoding} images hold values in [{lo:.6g}, '
-                       f'{hi:.6g}], outside [0, 1]: both scaled to [0, 1] with one gain '
-                       f'(publish float images in [0, 1], or mono8 / mono16, to avoid this)')
-        return left, right
-
-    def _geometry(self, found: StereoSet, shape: tuple[int, int]) -> StereoGeometry | None:
-        """The pair's geometry; None (counted, warned) when a camera_info is missing."""
-        if found.left_info is None or found.right_info is None:
-            missing = [s for s, i in (('left', found.left_info), ('right', found.right_info))
-                       if i is None]
-            self.stats.inc('camera_info_missing')
-            self._warn('camera_info_missing', f'no camera_info received on '
-                       f'{" and ".join(missing)}: publishing disparity and occlusion only '
-                       f'(f = t = 0), no depth and no point cloud')
-            return None
-        try:
-            geometry = StereoGeometry.from_camera_info(found.left_info, found.right_info)
-        except InputError as err:
-            raise BadInput('camera_info_invalid', f'camera_info: {err}') from err
-        try:
-            geometry.check_image_size(*shape)
-        except InputError as err:
-            raise BadInput('camera_info_size', str(err)) from err
-        return geometry
-
-    def _checked_result(self, result: StereoResult, shape: tuple[int, int]
-                        ) -> tuple[np.ndarray | None, np.ndarray]:
-        disp = np.asarray(result.disparity, dtype=np.float32)
-        occ = np.asarray(result.occlusion, dtype=np.float32)
-        if disp.shape != shape or occ.shape != shape:
-            self._count_engine('bad_shape', f'engine returned disparity {disp.shape} / '
-                               f'occlusion {occ.shape} for a {shape} pair')
-            return None, occ
-        finite = np.isfinite(disp)
-        if not finite.all():
-            # Published as invalid (0 in the DisparityImage, NaN in depth and cloud).
-            self._count_engine('non_finite_output', f'engine returned '
-                               f'{int(np.count_nonzero(~finite))} NaN/inf disparities; '
-                               f'published as invalid')
-            disp = np.where(finite, disp, np.float32(np.nan))
-            if not finite.any():
-                return None, occ
-        occ = np.nan_to_num(occ, nan=1.0, posinf=1.0, neginf=0.0)
-        return disp, occ
-
-    def _checked_confidence(self, result: StereoResult, shape: tuple[int, int]) -> np.ndarray:
-        """The result's confidence in [0, 1] (1 - occlusion when the backend gives none or
-        one of the wrong shape)."""
-        conf = confidence_of(result)
-        if conf.shape != shape:
-            self._count_engine('bad_confidence_shape', f'engine returned confidence '
-                               f'{conf.shape} for a {shape} pair; using 1 - occlusion')
-            conf = confidence_of(replace(result, confidence=None))
-        return conf
-
-    def _frame_id(self, found: StereoSet) -> str:
-        info = found.left_info
-        frame = info.header.frame_id if info is not None else ''
-        return frame or found.left_image.header.frame_id
-
-    def _publish(self, wanted: set[str], v: Mapping[str, Any], found: StereoSet,
-                 left: np.ndarray, geometry: StereoGeometry | None, header: Header,
-                 disparity: np.ndarray, occlusion: np.ndarray, occluded: np.ndarray, *,
-                 confidence: np.ndarray, colour: np.ndarray | None = None) -> None:
-        if 'disparity' in wanted:
-            self.pubs['disparity'].publish(
-                self._disparity_msg(disparity, geometry, header, *P.disparity_window(v)))
-        if 'disparity_color' in wanted:
-            low, high = P.disparity_window(v)
-            with np.errstate(invalid='ignore'):  # invalid (NaN, d <= 0): black
-                shown = np.where(disparity > 0, disparity, np.float32(np.nan))
-            rgb = colorize_disparity(shown, float(low), float(high))
-            self.pubs['disparity_color'].publish(
-                numpy_to_image(np.ascontiguousarray(rgb[:, :, ::-1]), 'bgr8', header=header))
-        if 'confidence' in wanted:
-            self.pubs['confidence'].publish(numpy_to_image(confidence, '32FC1', header=header))
-        if v['min_confidence'] > 0:  # dropped from depth and cloud (NaN), not from disparity
-            disparity = np.where(confidence >= v['min_confidence'], disparity,
-                                 np.float32(np.nan))
-        if 'occlusion' in wanted:
-            mask = np.where(occluded, np.uint8(255), np.uint8(0))
-            self.pubs['occlusion'].publish(numpy_to_image(mask, 'mono8', header=header))
-        if 'occlusion_probability' in wanted:
-            self.pubs['occlusion_probability'].publish(
-                numpy_to_image(occlusion, '32FC1', header=header))
-        if geometry is None:
-            return
-        if 'depth' in wanted:
-            depth = geometry.depth_from_disparity(disparity)
-            self.pubs['depth'].publish(make_depth_image(depth, header))
-        if 'depth_info' in wanted:
-            self.pubs['depth_info'].publish(_info_with_header(found.left_info, header))
-        if 'points2' in wanted:
-            mask = ~occluded if v['point_cloud_drop_occluded'] else None
-            colour = (left if colour is None else colour) if v['use_color'] else None
-            max_depth = v['max_depth'] if v['max_depth'] > 0 else math.inf
-            cloud = make_point_cloud(
-                disparity, geometry, header, colour=colour,
-                organized=v['point_cloud_organized'],
-                padded=not v['avoid_point_cloud_padding'], stride=v['point_cloud_stride'],
-                min_depth=v['min_depth'], max_depth=max_depth, mask=mask)
-            self.pubs['points2'].publish(cloud)
-
-    @staticmethod
-    def _disparity_msg(disparity: np.ndarray, geometry: StereoGeometry | None,
-                       header: Header, min_disparity: float, max_disparity: float
-                       ) -> DisparityImage:
-        if geometry is not None:
-            return make_disparity_image(disparity, geometry, header,
-                                        min_disparity=float(min_disparity),
-                                        max_disparity=float(max_disparity))
-        # No calibration: offset 0, f = t = 0 (unknown), values are raw disparities.
-        h, w = disparity.shape
-        unknown = StereoGeometry(fx=1.0, fy=1.0, cx=0.0, cy=0.0, cx_right=0.0, baseline=1.0,
-                                 width=w, height=h)
-        msg = make_disparity_image(disparity, unknown, header,
-                                   min_disparity=float(min_disparity),
-                                   max_disparity=float(max_disparity))
-        msg.f = 0.0
-        msg.t = 0.0
-        return msg
+        self.stats.frame_done(result.timings, latency, (now_ns - found.stamp_ns) * 1e-9)
 
     # -- faults -----------------------------------------------------------------------------
 
@@ -781,9 +524,12 @@ class StereoNode(Node):
         self._warn(f'engine_{reason}', message)
 
     def _on_oom_retry(self, old: int, new: int) -> None:
+        """The backend halved patch_batch after CUDA out-of-memory: counted, warned, and the
+        patch_batch parameter follows."""
         self.stats.inc('oom_retries')
         self._warn('out_of_memory', f'CUDA out of memory at patch_batch {old}; retrying with '
                    f'patch_batch {new}')
+        self._follow_backend('patch_batch', new)
 
     def _on_worker_error(self, found: StereoSet, err: BaseException) -> None:
         self._count_engine('exception', f'processing failed: {type(err).__name__}: {err}')
@@ -793,74 +539,19 @@ class StereoNode(Node):
     @property
     def sync_failures(self) -> int:
         """Input messages discarded without a partner (queue overflow, no match within the
-        tolerance, out of order). With cache_camera_info the synchronizer also holds a mirror
-        entry per image for its camera_info, which fails with it: counted once."""
+        tolerance, out of order)."""
         sync = self.sync.stats
-        failed = sync['unmatched'] + sync['dropped']
-        return failed // 2 if self._cache_info else failed
+        return sync['unmatched'] + sync['dropped']
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The node's DiagnosticStatus now (also published at 1 Hz on /diagnostics)."""
-        snap = self.stats.snapshot()
-        sync = self.sync.stats
-        config = getattr(self.backend, 'config', None)
-        values: dict[str, Any] = {
-            'backend': self.backend_name,
-            'device': self.device,
-            'backend fallback': self.fallback_reason or 'none',
-            'input rate (Hz)': snap['input_rate_hz'],
-            'output rate (Hz)': snap['output_rate_hz'],
-        }
-        for key, ms in sorted(snap['timings_ms'].items()):
-            values[f'inference {key} (ms)'] = ms
-        latency = self.stats.latency_summary()
-        values.update({
-            'latency (ms)': snap['latency_ms'] if snap['latency_ms'] is not None else 0.0,
-            'latency mean (ms)': latency['mean'],
-            'latency max (ms)': latency['max'],
-            'stamp age (ms)': snap['stamp_age_ms'] or 0.0,
-            'images received': snap['images_received'],
-            'camera_infos received': snap['infos_received'],
-            'sets matched': sync['matched'],
-            'sets processed': snap['processed'],
-            'dropped sets': sync['replaced'],
-            'sync failures': self.sync_failures,
-            'time jumps back': sync['time_jumps'],
-            'bad input': snap['bad_input'],
-            'engine failures': snap['engine_failures'],
-            'oom retries': snap['oom_retries'],
-            'camera_info missing': snap['camera_info_missing'],
-            'float images rescaled': snap['float_rescaled'],
-            'subscribed': self.subscribed,
-        })
-        for reason, count in sorted(snap['bad_input_reasons'].items()):
-            values[f'bad input: {reason}'] = count
-        for reason, count in sorted(snap['engine_failure_reasons'].items()):
-            values[f'engine failure: {reason}'] = count
-        if config is not None and hasattr(config, 'patch_batch'):
-            values['patch_batch (effective)'] = config.patch_batch
-        jump_age = None
-        if self.last_time_jump is not None:
-            jump, at = self.last_time_jump
-            jump_age = time.monotonic() - at
-            values['last time jump back (s)'] = jump.seconds
-        problems = []
-        if self.fallback_reason:
-            problems.append(f'fallback: {self.fallback_reason}')
-        if snap['engine_failures'] or snap['bad_input']:
-            problems.append(f'{snap["bad_input"]} bad input set(s), '
-                            f'{snap["engine_failures"]} engine failure(s)')
-        if snap['float_rescaled']:
-            problems.append(f'{snap["float_rescaled"]} float pair(s) outside [0, 1] rescaled')
-        if jump_age is not None and jump_age < TIME_JUMP_DIAGNOSTICS_S:
-            problems.append(f'stamps jumped back {jump.seconds:.3f} s on {jump.stream} '
-                            f'{jump_age:.1f} s ago: synchronizer reset')
-        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
-        message = '; '.join(problems) or 'ok'
-        if not self.worker.alive:
-            level, message = DiagnosticStatus.ERROR, 'inference worker stopped'
-        return make_status(f'{self.get_fully_qualified_name()}: stereo', self.device, level,
-                           message, values)
+        report = NodeReport(
+            name=f'{self.get_fully_qualified_name()}: stereo', backend=self.backend_name,
+            device=self.device, fallback=self.fallback_reason, subscribed=self.subscribed,
+            worker_alive=self.worker.alive, sync_failures=self.sync_failures,
+            patch_batch=None if self.backend is None else self.backend.config.patch_batch,
+            time_jump=self.last_time_jump)
+        return stereo_status(report, self.stats, self.sync.stats)
 
     def _on_diagnostics_timer(self) -> None:
         self._update_subscriptions()  # a safety net for missed matched events
@@ -926,7 +617,3 @@ class StereoNode(Node):
         if not self._closed:
             self.finish()
         super().destroy_node()
-
-
-def _info_with_header(info: CameraInfo, header: Header) -> CameraInfo:
-    return camera_info_with_header(info, header)  # as process_bag writes depth/camera_info

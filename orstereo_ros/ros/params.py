@@ -1,189 +1,171 @@
-"""stereo_node parameters: one table of declarations (descriptors, ranges) and on-set checks.
+"""stereo_node parameters: one table of Settings (settings.Setting) and one check.
 
-Each `ParamSpec` names its default (the value `config/orstereo.yaml` also holds), a
-description, a range or a set of choices, and whether a change at runtime takes effect at the
-next frame (`live`) or needs a restart (`read_only`, as stereo_image_proc's sync options).
+The table is `backend` (engine.BACKEND), the engine's settings (engine.config.ENGINE_SETTINGS)
+and the node-only ones below. From it come the node's descriptors (ranges, read_only = not
+live), config/orstereo.yaml and docs/NODE.md's table (`python -m orstereo_ros.ros.params
+--yaml | --markdown`; the tests compare), and the values the CLIs read with --params-file.
+Deprecated aliases (engine.config.ALIASES: rru_iterations) set the settings they stand for.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, replace
-from typing import Any
+import argparse
+import json
+import re
+import sys
+import textwrap
+import warnings
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
+from orstereo_ros.engine import BACKEND
+from orstereo_ros.engine.config import (
+    ALIAS_DESCRIPTION,
+    ALIASES,
+    ENGINE_SETTINGS,
+    ITERATIONS,
+    EngineConfig,
+    alias_values,
+    expand_aliases,
 )
-from rclpy.node import Node
-
 from orstereo_ros.errors import ConfigError
+from orstereo_ros.settings import Setting, parse_assignment, read_params_file
 
-__all__ = ['BACKEND_CHOICES', 'DEVICE_CHOICES', 'DISPARITY_PARAMS', 'ENGINE_PARAMS', 'PARAMS',
-           'SPECS', 'TRANSPORT_CHOICES', 'ParamSpec', 'check_change', 'check_engine_config',
-           'declare_parameters', 'disparity_window', 'engine_changes', 'iterations',
-           'plain_value']
+if TYPE_CHECKING:
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.node import Node
 
-BACKEND_CHOICES = ('orstereo', 'orstereo_phase1', 'sgbm')
-DEVICE_CHOICES = ('auto', 'cpu', 'cuda')
-PRECISION_CHOICES = ('fp32', 'fp16', 'bf16')
-INITIALIZER_CHOICES = ('network', 'sgbm')
-TRANSPORT_CHOICES = ('raw', 'compressed')
+__all__ = ['ALIASES', 'AUTOSTART', 'DISPARITY_PARAMS', 'ENGINE_PARAMS', 'NODE_SETTINGS',
+           'PARAMS', 'SPECS', 'add_arguments', 'add_setting_flags', 'alias_descriptor',
+           'changed_values', 'check_change', 'check_values', 'declare_parameters', 'descriptor',
+           'disparity_window', 'engine_changes', 'engine_config', 'markdown_table',
+           'plain_value', 'values_from_args', 'yaml_text']
+
 # The disparity window parameters: one rule (disparity_window) for all three.
 DISPARITY_PARAMS = ('min_disparity', 'max_disparity', 'disparity_range')
 
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One declared parameter.
-
-    Attributes:
-        name, default, description: as declared (the type follows the default).
-        low, high, step: numeric range (integer_range / floating_point_range); None = none.
-        choices: allowed string values (checked on set; listed in additional_constraints).
-        live: True = may change at runtime and takes effect at the next frame; False = read
-            only after start-up (restart the node to change it).
-    """
-
-    name: str
-    default: Any
-    description: str
-    low: float | None = None
-    high: float | None = None
-    step: float | None = None
-    choices: tuple[str, ...] = ()
-    live: bool = True
-
-    def descriptor(self) -> ParameterDescriptor:
-        """The rcl_interfaces ParameterDescriptor (ranges, read_only, constraints)."""
-        desc = ParameterDescriptor(name=self.name, description=self.description,
-                                   read_only=not self.live)
-        desc.type = _param_type(self.default)
-        if self.choices:
-            desc.additional_constraints = f'one of {", ".join(self.choices)}'
-        if self.low is not None and self.high is not None:
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
-                desc.integer_range = [IntegerRange(from_value=int(self.low),
-                                                   to_value=int(self.high),
-                                                   step=int(self.step or 1))]
-            elif isinstance(self.default, float):
-                desc.floating_point_range = [FloatingPointRange(
-                    from_value=float(self.low), to_value=float(self.high),
-                    step=float(self.step or 0.0))]
-        return desc
-
-
-def _param_type(value: Any) -> int:
-    if isinstance(value, bool):
-        return ParameterType.PARAMETER_BOOL
-    if isinstance(value, int):
-        return ParameterType.PARAMETER_INTEGER
-    if isinstance(value, float):
-        return ParameterType.PARAMETER_DOUBLE
-    if isinstance(value, str):
-        return ParameterType.PARAMETER_STRING
-    if isinstance(value, (list, tuple)) and all(isinstance(v, int) for v in value):
-        return ParameterType.PARAMETER_INTEGER_ARRAY
-    raise TypeError(f'no parameter type for {value!r}')
-
-
-_P = ParamSpec
-PARAMS: tuple[ParamSpec, ...] = (
-    # matcher (static: the backend is built once)
-    _P('backend', 'orstereo', 'stereo matcher: orstereo (learned, two-phase), orstereo_phase1 '
-       'or sgbm (OpenCV, no weights, no PyTorch); a learned backend that cannot be built (no '
-       'PyTorch, weights that cannot be loaded) falls back to sgbm (reported on /diagnostics)',
-       choices=BACKEND_CHOICES, live=False),
-    _P('weights', '', 'safetensors checkpoint of the learned backends; empty = the shipped '
-       'weights (orstereo_ros/weights/ in the installed package)', live=False),
-    _P('device', 'auto', 'torch device: auto (cuda if available), cpu, cuda or cuda:N',
-       live=False),
-    _P('precision', 'fp32', 'inference precision on CUDA (CPU always runs fp32)',
-       choices=PRECISION_CHOICES, live=False),
-    # engine (live: applied between frames)
-    _P('phase1_width', 1024, 'width of the phase-1 pass (px, multiple of 32); narrower '
-       'inputs run phase 1 only', 64, 8192, 32),
-    _P('patch_size', 512, 'phase-2 patch side (px, multiple of 32)', 64, 4096, 32),
-    _P('patch_overlap', 32, 'overlap of neighbouring phase-2 patches (px, <= patch_size/2)',
-       0, 2048),
-    _P('rru_iterations', [4, 4], 'RRU iterations [phase 1, phase 2] (one value = both), '
-       'each 1..64'),
-    _P('patch_batch', 4, 'phase-2 patches per forward pass (bounds GPU memory; halved '
-       'automatically on CUDA out-of-memory)', 1, 256),
-    _P('initializer', 'sgbm', 'phase-1 initial disparity: sgbm (refined by RRU + NLR) or network '
-       '(BDE + BME)',
-       choices=INITIALIZER_CHOICES),
-    _P('max_disparity', 256, 'disparity search range at full resolution (px); sgbm rounds '
-       'it up to a multiple of 16; ignored when disparity_range > 0', 1, 4096),
-    _P('min_disparity', 0, 'smallest valid disparity (px, stereo_image_proc); smaller ones '
-       'are published invalid', 0, 4095),
-    _P('disparity_range', 0, 'stereo_image_proc: search up to min_disparity + '
-       'disparity_range (px) instead of max_disparity; 0 = use max_disparity', 0, 4096),
+_S = Setting
+NODE_SETTINGS: tuple[Setting, ...] = (
+    _S('min_disparity', 0, 'smallest valid disparity (px, stereo_image_proc); smaller ones are '
+       'published invalid', low=0, high=4095),
+    _S('disparity_range', 0, 'stereo_image_proc: search up to min_disparity + disparity_range '
+       '(px) instead of max_disparity; 0 = use max_disparity', low=0, high=4096),
     # outputs (live)
-    _P('occlusion_threshold', 0.5, 'occlusion probability above which a pixel is occluded '
-       '(occlusion mask 255, and dropped from the cloud)', 0.0, 1.0),
-    _P('publish_occlusion_probability', False, 'also publish occlusion_probability (32FC1)'),
-    _P('min_confidence', 0.0, 'pixels whose confidence is below this are NaN in depth and '
-       'left out of the cloud (the disparity keeps them); 0 = keep everything', 0.0, 1.0),
-    _P('publish_disparity_color', False, 'also publish disparity/image_color (bgr8, '
+    _S('occlusion_threshold', 0.5, 'occlusion probability above which a pixel is occluded '
+       '(occlusion mask 255, and dropped from the cloud)', low=0.0, high=1.0),
+    _S('publish_occlusion_probability', False, 'also publish occlusion_probability (32FC1)'),
+    _S('min_confidence', 0.0, 'pixels whose confidence is below this are NaN in depth and '
+       'left out of the cloud (the disparity keeps them); 0 = keep everything',
+       low=0.0, high=1.0),
+    _S('publish_disparity_color', False, 'also publish disparity/image_color (bgr8, '
        'colourised over the disparity window) for viewers without DisparityImage'),
-    _P('publish_point_cloud', True, 'publish points2 (needs camera_info)'),
-    _P('point_cloud_stride', 1, 'point cloud decimation in both directions', 1, 64),
-    _P('point_cloud_organized', True, 'organized cloud (image grid, NaN where invalid); '
+    _S('publish_point_cloud', True, 'publish points2 (needs camera_info)'),
+    _S('point_cloud_stride', 1, 'point cloud decimation in both directions', low=1, high=64),
+    _S('point_cloud_organized', True, 'organized cloud (image grid, NaN where invalid); '
        'false: valid points only (height 1)'),
-    _P('avoid_point_cloud_padding', False, '16/12 B per point instead of 32/16 B'),
-    _P('use_color', True, 'add the rgb field from the left image'),
-    _P('min_depth', 0.0, 'nearest cloud point kept (m)', 0.0, 1.0e4),
-    _P('max_depth', 0.0, 'farthest cloud point kept (m); 0 = no limit', 0.0, 1.0e4),
-    _P('point_cloud_drop_occluded', True, 'leave occluded pixels out of the cloud'),
+    _S('avoid_point_cloud_padding', False, '16/12 B per point instead of 32/16 B'),
+    _S('use_color', True, 'add the rgb field from the left image'),
+    _S('min_depth', 0.0, 'nearest cloud point kept (m)', low=0.0, high=1.0e4),
+    _S('max_depth', 0.0, 'farthest cloud point kept (m, above min_depth); 0 = no limit',
+       low=0.0, high=1.0e4),
+    _S('point_cloud_drop_occluded', True, 'leave occluded pixels out of the cloud'),
     # behaviour
-    _P('always_process', False, 'process every set even when nothing subscribes (bag runs); '
+    _S('always_process', False, 'process every set even when nothing subscribes (bag runs); '
        'false = lazy: input subscriptions exist only while an output has a subscriber'),
     # synchronizer and camera_info (static, as stereo_image_proc)
-    _P('queue_size', 5, 'synchronizer queue per input topic', 1, 100, live=False),
-    _P('approximate_sync', False, 'match stamps approximately (within the tolerance) instead '
+    _S('queue_size', 5, 'synchronizer queue per input topic', low=1, high=100, live=False),
+    _S('approximate_sync', False, 'match stamps approximately (within the tolerance) instead '
        'of exactly', live=False),
-    _P('approximate_sync_tolerance_seconds', 0.0, 'approximate sync: largest stamp spread of '
-       'a set (s); 0 = unbounded', 0.0, 10.0, live=False),
-    _P('image_transport', 'raw', 'input transport, as stereo_image_proc: raw (Image on '
+    _S('approximate_sync_tolerance_seconds', 0.0, 'approximate sync: largest stamp spread of '
+       'a set (s); 0 = unbounded', low=0.0, high=10.0, live=False),
+    _S('image_transport', 'raw', 'input transport, as stereo_image_proc: raw (Image on '
        '<side>/image_rect) or compressed (CompressedImage, jpeg / png, on '
-       '<side>/image_rect/compressed)', choices=TRANSPORT_CHOICES, live=False),
-    _P('use_system_default_qos', False, 'subscribe and publish with the system default QoS '
+       '<side>/image_rect/compressed)', choices=('raw', 'compressed'), live=False),
+    _S('use_system_default_qos', False, 'subscribe and publish with the system default QoS '
        'instead of SensorDataQoS / reliable depth 1 and the qos_overrides parameters',
        live=False),
-    _P('cache_camera_info', True, 'true: synchronize the two images by stamp and use the '
+    _S('cache_camera_info', True, 'true: synchronize the two images by stamp and use the '
        'latest camera_info of each side (works without camera_info: disparity and occlusion '
        'only); false: synchronize all four topics by stamp, as stereo_image_proc', live=False),
 )
-SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
+PARAMS: tuple[Setting, ...] = (BACKEND, *ENGINE_SETTINGS, *NODE_SETTINGS)
+# stereo_lifecycle_node's one more.
+AUTOSTART = _S('autostart', False, 'configure and activate at start, without lifecycle service '
+               'calls', live=False)
+SPECS: dict[str, Setting] = {p.name: p for p in PARAMS}
+# Parameters that are EngineConfig settings (max_disparity via the disparity window).
+ENGINE_PARAMS = tuple(s.name for s in ENGINE_SETTINGS)
 
-# Parameters that map onto StereoEngine.configure fields.
-ENGINE_PARAMS = ('phase1_width', 'patch_size', 'patch_overlap', 'rru_iterations',
-                 'patch_batch', 'initializer', 'max_disparity')
+
+# -- ROS descriptors ------------------------------------------------------------------------
+
+def descriptor(spec: Setting) -> ParameterDescriptor:
+    """The rcl_interfaces ParameterDescriptor of a Setting (range, read_only = not live)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    desc = ParameterDescriptor(name=spec.name, description=spec.description,
+                               read_only=not spec.live, type=_param_type(spec.default))
+    if spec.choices:
+        desc.additional_constraints = f'one of {", ".join(spec.choices)}'
+    if spec.low is not None and isinstance(spec.default, int):
+        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
+                                           step=spec.step or 1)]
+    elif spec.low is not None:
+        desc.floating_point_range = [FloatingPointRange(
+            from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    return desc
 
 
-def declare_parameters(node: Node, overrides: Mapping[str, Any] | None = None
-                       ) -> dict[str, Any]:
-    """Declare every PARAMS entry on `node` (ros-args and YAML values win over the defaults;
-    `overrides` are defaults for tests) and return {name: value}.
+def alias_descriptor(name: str) -> ParameterDescriptor:
+    """The descriptor of a deprecated alias (an integer array with no default)."""
+    from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+
+    return ParameterDescriptor(
+        name=name, type=ParameterType.PARAMETER_INTEGER_ARRAY, description=ALIAS_DESCRIPTION,
+        additional_constraints=f'1 or 2 values in {ITERATIONS[0]}..{ITERATIONS[1]}')
+
+
+def _param_type(value: Any) -> int:
+    from rcl_interfaces.msg import ParameterType
+
+    types = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+             float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+    return types[type(value)]
+
+
+def declare_parameters(node: Node, overrides: Mapping[str, Any] | None = None,
+                       warn: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Declare every PARAMS entry and each alias on `node` (ros-args and YAML values win over
+    the defaults; `overrides` are defaults for tests) and return {name: value} (an alias
+    given sets its settings, which `warn` is told; aliases are not in the result).
 
     Raises:
-        ConfigError: a start-up value fails check_change (rclpy itself rejects values outside
-            a descriptor range).
+        ConfigError: a start-up value the check rejects ('parameter <reason>'); an unknown
+            backend is left to fall back to sgbm.
     """
+    from rclpy.parameter import Parameter
+
     values = {}
     for spec in PARAMS:
         default = (overrides or {}).get(spec.name, spec.default)
-        param = node.declare_parameter(spec.name, default, spec.descriptor())
-        values[spec.name] = plain_value(param.value)
-    for name, value in values.items():
-        reason = check_change(name, value, values)
-        if reason is not None and name != 'backend':  # an unknown backend falls back
-            raise ConfigError(f'parameter {reason}')
+        values[spec.name] = plain_value(
+            node.declare_parameter(spec.name, default, descriptor(spec)).value)
+    for name in ALIASES:
+        given = node.declare_parameter(name, Parameter.Type.INTEGER_ARRAY,
+                                       alias_descriptor(name)).value
+        if given is not None:
+            try:
+                changes = expand_aliases({name: plain_value(given)},
+                                         warn or node.get_logger().warning)
+            except ConfigError as err:
+                raise ConfigError(f'parameter {err}') from None
+            node.set_parameters([Parameter(k, value=v) for k, v in changes.items()])
+            values.update(changes)
+    try:
+        check_values(values, skip=('backend',))
+    except ConfigError as err:
+        raise ConfigError(f'parameter {err}') from None
     return values
 
 
@@ -194,49 +176,47 @@ def plain_value(value: Any) -> Any:
     return list(value)
 
 
-def iterations(value: Sequence[int]) -> tuple[int, int]:
-    """rru_iterations -> (phase 1, phase 2)."""
-    vals = [int(v) for v in value]
-    return (vals[0], vals[0]) if len(vals) == 1 else (vals[0], vals[1])
+# -- the one check ----------------------------------------------------------------------------
+
+def check_values(values: Mapping[str, Any], skip: Iterable[str] = ()) -> None:
+    """Check a full set of values: each by its Setting, then the rules between them (the
+    disparity window, the depth range, the EngineConfig they make).
+
+    Raises:
+        ConfigError: the first problem, in the one wording of its rule.
+    """
+    for spec in PARAMS:
+        reason = None if spec.name in skip else spec.check(values[spec.name])
+        if reason is not None:
+            raise ConfigError(reason)
+    if values['max_depth'] > 0 and values['max_depth'] <= values['min_depth']:
+        raise ConfigError(f'depth range: expected max_depth > min_depth (or 0 = no limit), '
+                          f'got min_depth {values["min_depth"]}, max_depth '
+                          f'{values["max_depth"]}')
+    engine_config(values)
 
 
 def check_change(name: str, value: Any, current: Mapping[str, Any]) -> str | None:
-    """Why `name := value` is invalid given the other `current` values; None if it is fine.
-
-    Ranges are checked here too (rclpy checks descriptor ranges, but the message then names
-    no reason a user can act on for choices or arrays).
-    """
-    spec = SPECS.get(name)
-    if spec is None:
-        return None
+    """Why `name := value` is invalid given the other `current` values; None if it is fine
+    (also for names that are not ours, e.g. qos_overrides.* or use_sim_time)."""
     value = plain_value(value)
-    if spec.choices and value not in spec.choices:
-        return f'{name}: expected one of {list(spec.choices)}, got {value!r}'
-    if name == 'device' and not (value in DEVICE_CHOICES or str(value).startswith('cuda:')):
-        return f'device: expected auto, cpu, cuda or cuda:N, got {value!r}'
-    if spec.low is not None and not isinstance(value, bool) \
-            and isinstance(value, (int, float)) and not spec.low <= value <= spec.high:
-        return f'{name}: expected a value in [{spec.low}, {spec.high}], got {value}'
-    if spec.step and isinstance(spec.default, int) and (value - spec.low) % spec.step:
-        return f'{name}: expected a multiple of {int(spec.step)}, got {value}'
-    if name == 'rru_iterations':
-        if not 1 <= len(value) <= 2 or not all(1 <= int(v) <= 64 for v in value):
-            return f'rru_iterations: expected 1 or 2 values in [1, 64], got {value}'
-    merged = {**current, name: value}
-    if name in ('patch_size', 'patch_overlap') and \
-            merged['patch_overlap'] > merged['patch_size'] // 2:
-        return (f'patch_overlap: expected <= patch_size/2 = {merged["patch_size"] // 2}, '
-                f'got {merged["patch_overlap"]}')
-    if name in DISPARITY_PARAMS and all(p in merged for p in DISPARITY_PARAMS):
-        try:
-            disparity_window(merged)
-        except ConfigError as err:
-            return str(err)
-    if name in ('min_depth', 'max_depth') and merged['max_depth'] > 0 \
-            and merged['max_depth'] <= merged['min_depth']:
-        return (f'depth range: expected max_depth > min_depth (or 0 = no limit), got '
-                f'min_depth {merged["min_depth"]}, max_depth {merged["max_depth"]}')
+    try:
+        if name in ALIASES:
+            check_values({**current, **alias_values(name, value)}, skip=('backend',))
+        elif name in SPECS:
+            reason = SPECS[name].check(value)
+            if reason is not None:
+                return reason
+            check_values({**current, name: value}, skip=('backend',))
+    except ConfigError as err:
+        return str(err)
     return None
+
+
+def changed_values(name: str, value: Any) -> dict[str, Any]:
+    """{name: value} that `name := value` sets (an alias: the settings it stands for)."""
+    value = plain_value(value)
+    return alias_values(name, value) if name in ALIASES else {name: value}
 
 
 def disparity_window(values: Mapping[str, Any]) -> tuple[int, int]:
@@ -261,21 +241,142 @@ def disparity_window(values: Mapping[str, Any]) -> tuple[int, int]:
     return low, high
 
 
-def engine_changes(values: Mapping[str, Any]) -> dict[str, Any]:
-    """EngineConfig field changes for the ENGINE_PARAMS among `values`."""
-    out: dict[str, Any] = {}
-    for name, value in values.items():
-        if name == 'rru_iterations':
-            out['phase1_iterations'], out['phase2_iterations'] = iterations(value)
-        elif name in ENGINE_PARAMS:
-            out[name] = value
-    return out
+def engine_config(values: Mapping[str, Any]) -> EngineConfig:
+    """The EngineConfig the node runs with these values (max_disparity = the upper end of the
+    disparity window).
+
+    Raises:
+        ConfigError: from disparity_window or EngineConfig's validator.
+    """
+    settings = {name: values[name] for name in ENGINE_PARAMS}
+    settings['max_disparity'] = disparity_window(values)[1]
+    return EngineConfig(**settings)
 
 
-def check_engine_config(config: Any, changes: Mapping[str, Any]) -> str | None:
-    """Validate EngineConfig changes without applying them (its __post_init__ checks)."""
-    try:
-        replace(config, **changes)
-    except (ValueError, TypeError) as err:
-        return str(err)
-    return None
+def engine_changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:
+    """The EngineConfig settings that differ between the configs of `old` and `new` values."""
+    before, after = engine_config(old).settings(), engine_config(new).settings()
+    return {k: v for k, v in after.items() if before[k] != v}
+
+
+# -- command lines ----------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """--params-file and -p/--param: the node's parameters for a tool (values_from_args)."""
+    group = parser.add_argument_group('node parameters (docs/NODE.md)')
+    group.add_argument('--params-file', type=Path, metavar='YAML',
+                       help="the node's ROS 2 parameter file (e.g. config/orstereo.yaml): its "
+                       'backend and engine settings, as stereo_node reads them')
+    group.add_argument('-p', '--param', dest='params', action='append', default=[],
+                       metavar='NAME:=VALUE', help='one parameter, as `ros2 run ... -p` '
+                       '(VALUE in YAML; after --params-file; repeatable)')
+
+
+def add_setting_flags(parser: argparse.ArgumentParser, settings: Iterable[Setting]) -> None:
+    """--<name> for each of `settings` (string, integer or float; default None = not given;
+    checked by values_from_args)."""
+    for spec in settings:
+        kind = type(spec.default)
+        if kind is bool:
+            raise TypeError(f'no flag for the bool setting {spec.name}')
+        limits = f' ({spec.limits()})' if spec.limits() else ''
+        parser.add_argument(f'--{spec.name.replace("_", "-")}', type=kind, dest=spec.name,
+                            metavar=spec.name.upper(), help=f'{spec.description}{limits}')
+
+
+_NOT_OURS = ('use_sim_time', 'autostart')  # rclpy's, the lifecycle node's
+
+
+def values_from_args(args: argparse.Namespace, defaults: Mapping[str, Any] | None = None,
+                     node_name: str = 'stereo_node', **given: Any) -> dict[str, Any]:
+    """The node's parameter values for a tool: PARAMS defaults, the tool's `defaults`, the
+    --params-file section of `node_name`, the -p values, then `given` (the tool's own
+    options; None = not given), aliases expanded, checked as the node checks them. Names that
+    are not ours (qos_overrides.*, use_sim_time) are ignored, as the node leaves them to rclpy.
+
+    Raises:
+        ConfigError: an unreadable file, a bad -p, or a value the check rejects.
+    """
+    values = {s.name: s.default for s in PARAMS}
+    layers = [dict(defaults or {})]
+    if args.params_file is not None:
+        layers.append(read_params_file(args.params_file, node_name))
+    layers.append(dict(parse_assignment(text) for text in args.params))
+    layers.append({k: v for k, v in given.items() if v is not None})
+    for layer in layers:
+        for name in layer:
+            if name not in SPECS and name not in ALIASES and name not in _NOT_OURS and \
+                    not name.startswith('qos_overrides.'):
+                warnings.warn(f'{name}: not a stereo_node parameter; ignored', stacklevel=2)
+        values.update(expand_aliases({k: v for k, v in layer.items()
+                                      if k in SPECS or k in ALIASES}))
+    check_values(values)
+    return values
+
+
+# -- config/orstereo.yaml and docs/NODE.md --------------------------------------------------
+
+YAML_HEADER = '''\
+# Default parameters of the orstereo_ros stereo_node, generated from the settings' metadata
+# (engine/config.py, ros/params.py): python -m orstereo_ros.ros.params --yaml
+# `/**` matches the node under any name and namespace. [live] = may be changed at runtime
+# (`ros2 param set`), taking effect at the next frame; [static] = read at start-up.
+# Deprecated: rru_iterations: [n1, n2] sets phase1_iterations and phase2_iterations.
+/**:
+  ros__parameters:
+'''
+YAML_FOOTER = '''\
+    # QoS: subscriptions are SensorDataQoS, publishers reliable depth 1; override per topic:
+    # qos_overrides./stereo/left/image_rect.subscription.reliability: reliable
+'''
+
+
+def _text(value: Any) -> str:
+    """A default as YAML / the docs write it."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return value if re.fullmatch(r'[A-Za-z][\w.-]*', value) else json.dumps(value) \
+            .replace('"', "'")
+    return repr(value)
+
+
+def yaml_text() -> str:
+    """config/orstereo.yaml: every parameter with its default, description and limits."""
+    lines = [YAML_HEADER.rstrip('\n')]
+    for spec in PARAMS:
+        tags = ', '.join(t for t in ('live' if spec.live else 'static',
+                                     spec.limits().replace(', ', ' | ')) if t)
+        lines += textwrap.wrap(f'[{tags}] {spec.description}', 96, initial_indent='    # ',
+                               subsequent_indent='    #   ', break_on_hyphens=False)
+        lines.append(f'    {spec.name}: {_text(spec.default)}')
+    return '\n'.join(lines) + '\n' + YAML_FOOTER
+
+
+def markdown_table() -> str:
+    """docs/NODE.md's parameter table (name, default, range / choices, live, meaning)."""
+    lines = ['| name | default | range / choices | live | meaning |', '|---|---|---|---|---|']
+    for spec in PARAMS:
+        meaning = re.sub(r'(<\w+>[\w/]*)', r'`\1`', spec.description)  # not HTML
+        lines.append(f'| `{spec.name}` | {_text(spec.default)} | {spec.limits()} | '
+                     f'{"yes" if spec.live else "no"} | {meaning} |')
+    for name in ALIASES:
+        lines.append(f'| `{name}` | (unset) | 1 or 2 values in {ITERATIONS[0]}..'
+                     f'{ITERATIONS[1]} | yes | {ALIAS_DESCRIPTION} |')
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print config/orstereo.yaml (--yaml) or docs/NODE.md's table (--markdown)."""
+    parser = argparse.ArgumentParser(prog='python -m orstereo_ros.ros.params',
+                                     description=main.__doc__)
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument('--yaml', action='store_true', help='config/orstereo.yaml')
+    what.add_argument('--markdown', action='store_true', help="docs/NODE.md's table")
+    args = parser.parse_args(argv)
+    sys.stdout.write(yaml_text() if args.yaml else markdown_table())
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -11,21 +11,17 @@ from typing import Any
 
 import numpy as np
 
-from orstereo_ros.engine.result import StereoBackend, StereoResult
+from orstereo_ros.engine.result import Retry, StereoBackend, StereoResult
+from orstereo_ros.errors import OutOfMemory
 from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer
 
 __all__ = ['InferenceWorker', 'free_cuda_cache', 'infer_with_oom_retry', 'oom_error_types']
 
 
 def oom_error_types() -> tuple[type[BaseException], ...]:
-    """torch's CUDA out-of-memory error class, if torch is imported (else nothing to catch:
-    a backend that never imported torch cannot raise it)."""
-    torch = sys.modules.get('torch')
-    if torch is None:
-        return ()
-    cls = getattr(getattr(torch, 'cuda', None), 'OutOfMemoryError', None) \
-        or getattr(torch, 'OutOfMemoryError', None)
-    return (cls,) if cls is not None else ()
+    """What a backend raises when it runs out of device memory at its smallest patch_batch
+    (the engine retries with smaller ones first)."""
+    return (OutOfMemory,)
 
 
 def free_cuda_cache() -> None:
@@ -37,25 +33,22 @@ def free_cuda_cache() -> None:
 
 def infer_with_oom_retry(backend: StereoBackend, left: np.ndarray, right: np.ndarray,
                          on_retry: Callable[[int, int], None] | None = None) -> StereoResult:
-    """backend.infer, retried after CUDA out-of-memory with half the patch_batch each time.
+    """backend.infer. The backend itself retries CUDA out-of-memory with half the patch_batch
+    (StereoEngine.infer); `on_retry(old_batch, new_batch)` is told of each halving, also when
+    it gave up (OutOfMemory, re-raised)."""
+    try:
+        result = backend.infer(left, right)
+    except OutOfMemory as err:
+        _report(err.retries, on_retry)
+        raise
+    _report(result.retries, on_retry)
+    return result
 
-    A backend without a configurable `patch_batch`, or one already at 1, re-raises.
-    `on_retry(old_batch, new_batch)` is called before each retry.
-    """
-    oom = oom_error_types()
-    while True:
-        try:
-            return backend.infer(left, right)
-        except oom:
-            config = getattr(backend, 'config', None)
-            batch = getattr(config, 'patch_batch', None)
-            if batch is None or batch <= 1 or not hasattr(backend, 'configure'):
-                raise
-            new = max(1, batch // 2)
-            free_cuda_cache()
-            backend.configure(patch_batch=new)
-            if on_retry is not None:
-                on_retry(batch, new)
+
+def _report(retries: tuple[Retry, ...], on_retry: Callable[[int, int], None] | None) -> None:
+    for retry in retries:
+        if retry.setting == 'patch_batch' and on_retry is not None:
+            on_retry(retry.previous, retry.value)
 
 
 class InferenceWorker:

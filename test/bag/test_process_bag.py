@@ -99,9 +99,9 @@ def test_process_bag_reads_a_real_calibrated_pair(tmp_path):
     assert process_bag.main([str(bag), '-o', str(out), '--max-disparity', '48',
                              '--no-progress', '--inputs-copied', 'none']) == 0
     with BagReader(out) as reader:
-        assert sorted(reader.topics) == ['/stereo/depth/camera_info', '/stereo/depth/image_rect',
-                                         '/stereo/disparity', '/stereo/occlusion',
-                                         '/stereo/points2']
+        assert sorted(reader.topics) == ['/stereo/confidence', '/stereo/depth/camera_info',
+                                         '/stereo/depth/image_rect', '/stereo/disparity',
+                                         '/stereo/occlusion', '/stereo/points2']
         disp_msg = next(reader.messages('/stereo/disparity')).msg
         # doffs = cx_r - cx_l = 32.778 px at full size; DisparityImage stores d - (cx_l - cx_r)
         assert disp_msg.t == pytest.approx(0.193001, rel=1e-6)

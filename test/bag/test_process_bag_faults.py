@@ -12,16 +12,11 @@ import pytest
 
 from orstereo_ros import make_sample_bag, process_bag
 from orstereo_ros.bag.metadata import BagMetadata
-from orstereo_ros.bag.process import (
-    OUTPUT_KEY,
-    STATUS_KEY,
-    FramePairer,
-    StereoTopics,
-    is_output_bag,
-)
-from orstereo_ros.bag.reader import MAGIC, BagMessage, BagReader, read_custom_data
+from orstereo_ros.bag.process import OUTPUT_KEY, QUEUE_SIZE, STATUS_KEY, is_output_bag
+from orstereo_ros.bag.reader import MAGIC, BagReader, read_custom_data
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import BagError
+from orstereo_ros.ros.sync import StereoSynchronizer
 
 from .independent import (
     CAMERA_INFO,
@@ -77,17 +72,21 @@ def test_outputs_carry_the_left_image_header_when_camera_info_is_recorded_once_o
     assert disparity.image.header.stamp == disparity.header.stamp
 
 
-def test_pairer_does_not_hold_every_frame_back_for_a_camera_info_recorded_once():
-    topics = StereoTopics('/cam/left/image_rect', '/cam/right/image_rect',
-                          '/cam/left/camera_info', '/cam/right/camera_info', '/cam')
-    pairer = FramePairer(topics)
+def test_offline_sync_does_not_hold_every_frame_back_for_a_camera_info_recorded_once():
+    # process_bag's synchronizer: the node's, camera_info cached, fed in log order.
+    sync = StereoSynchronizer(queue_size=QUEUE_SIZE, cache_camera_info=True)
+    streams = {'/cam/left/image_rect': 'left_image', '/cam/right/image_rect': 'right_image',
+               '/cam/left/camera_info': 'left_info', '/cam/right/camera_info': 'right_info'}
     done = []
     for rec in camera_infos(T0 - 1) + stereo_frames(10, infos=False):
-        done += pairer.feed(BagMessage(rec.topic, rec.msg, rec.log_time_ns, rec.log_time_ns,
-                                       rec.type, b''))
-    # Each frame waits for a camera_info of its own stamp while info_wait later frames pair.
-    assert [f.stamp_ns for f in done] == [T0 + i * PERIOD for i in range(10 - pairer.info_wait)]
-    assert len(done) + len(pairer.finish()) == 10
+        done += sync.feed(streams[rec.topic], rec.msg, rec.log_time_ns)
+    # Each frame waits for a camera_info of its own stamp while info_wait_sets later frames
+    # pair; then it takes the newest one.
+    assert [f.stamp_ns for f in done] == [T0 + i * PERIOD
+                                          for i in range(10 - sync.info_wait_sets)]
+    rest = sync.drain()
+    assert len(done) + len(rest) == 10
+    assert all(f.left_info.header.stamp.nanosec == (T0 - 1) % 10**9 for f in done + rest)
 
 
 # -- 2. bare .mcap files in a folder are separate bags ------------------------------------------

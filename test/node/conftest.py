@@ -1,5 +1,5 @@
 """stereo_node tests over real DDS on localhost: each module names its own ROS_DOMAIN_ID
-(41..60 belong to these tests) and gets one context, executor thread and peer node."""
+(41..60 and 81..90 belong to these tests) and gets one context, executor thread and peer node."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from test.node.harness import RosHarness
 @pytest.fixture(scope='module')
 def ros(request: pytest.FixtureRequest) -> RosHarness:
     domain = int(request.module.ROS_DOMAIN_ID)
-    assert 41 <= domain <= 60
+    assert 41 <= domain <= 60 or 81 <= domain <= 90
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     harness = RosHarness(domain)
     yield harness

@@ -22,7 +22,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, Image
 
-from orstereo_ros.engine.result import StereoResult
+from orstereo_ros.engine import EngineConfig, StereoBackend, StereoResult
 from orstereo_ros.ros.image_codec import numpy_to_image
 from orstereo_ros.ros.messages import camera_info_pair_from_calib
 from orstereo_ros.ros.node import OUTPUTS, StereoNode
@@ -242,9 +242,20 @@ def output_for(peer: Peer, key: str, stamp: int, timeout: float = 15.0) -> Any:
 class SlowBackend:
     """A real backend that also sleeps `delay` s per pair (a model slower than the input)."""
 
-    def __init__(self, backend: Any, delay: float) -> None:
+    def __init__(self, backend: StereoBackend, delay: float) -> None:
         self.inner, self.delay, self.name = backend, delay, f'slow_{backend.name}'
         self.calls = 0
+
+    @property
+    def config(self) -> EngineConfig:
+        return self.inner.config
+
+    @property
+    def device(self) -> object:
+        return self.inner.device
+
+    def configure(self, **changes: Any) -> None:
+        self.inner.configure(**changes)
 
     def infer(self, left: np.ndarray, right: np.ndarray) -> StereoResult:
         self.calls += 1

@@ -87,7 +87,7 @@ def test_node_without_torch_falls_back_to_sgbm_with_one_warning_and_diagnostics(
 
 
 def test_a_backend_whose_factory_raises_anything_falls_back_to_sgbm(ros, monkeypatch):
-    def broken(**_: object) -> None:
+    def broken(config: object) -> None:
         raise KeyError('rru.gru.convz.weight')  # e.g. a bug in a backend's loader
 
     monkeypatch.setitem(BACKENDS, 'orstereo', broken)

@@ -14,6 +14,7 @@ from sensor_msgs.msg import Image
 
 from orstereo_ros.engine import create_backend
 from orstereo_ros.engine.engine import EngineConfig, StereoEngine
+from orstereo_ros.engine.sgbm import SgbmEngine
 from orstereo_ros.model.orstereo import build_model
 from orstereo_ros.ros.image_codec import numpy_to_image
 from test.node.harness import (
@@ -112,20 +113,20 @@ def test_repeated_bad_input_is_warned_once_per_period_but_every_drop_is_counted(
     ros.stop(node, peer)
 
 
-class FailingOnce:
+class FailingOnce(SgbmEngine):
     """SGBM that raises on its first call (an engine bug or a driver fault)."""
 
     name = 'failing_once'
 
     def __init__(self) -> None:
-        self.inner = create_backend('sgbm', max_disparity=32)
+        super().__init__(EngineConfig(max_disparity=32))
         self.calls = 0
 
     def infer(self, left, right):
         self.calls += 1
         if self.calls == 1:
             raise RuntimeError('cuDNN error: CUDNN_STATUS_EXECUTION_FAILED')
-        return self.inner.infer(left, right)
+        return super().infer(left, right)
 
 
 def test_engine_exception_is_counted_and_the_worker_goes_on_with_the_next_set(ros, pair):
@@ -143,36 +144,35 @@ def test_engine_exception_is_counted_and_the_worker_goes_on_with_the_next_set(ro
     ros.stop(node, peer)
 
 
-class OomEngine(StereoEngine):
-    """A StereoEngine whose first `fail` calls raise CUDA out-of-memory."""
-
-    def __init__(self, *args, fail: int = 1, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.fail = fail
-        self.batches: list[int] = []
-
-    def infer(self, left, right):
-        self.batches.append(self.config.patch_batch)
-        if len(self.batches) <= self.fail:
-            raise torch.cuda.OutOfMemoryError('CUDA out of memory. Tried to allocate 2.00 GiB')
-        return super().infer(left, right)
-
-
-def _small_engine(cls=OomEngine, **kwargs) -> StereoEngine:
+def _oom_engine(fail: int, patch_batch: int = 4) -> StereoEngine:
+    """A real StereoEngine whose model raises CUDA out-of-memory on the first `fail` patch
+    batches it refines; `engine.batches` records the engine's patch_batch at each call."""
     torch.manual_seed(0)
     config = EngineConfig(phase1_width=64, patch_size=64, patch_overlap=16,
-                          phase1_iterations=1, phase2_iterations=1, patch_batch=4)
-    return cls(build_model('small'), config, device='cpu', **kwargs)
+                          phase1_iterations=1, phase2_iterations=1, patch_batch=patch_batch,
+                          initializer='network', device='cpu')
+    engine = StereoEngine(build_model('small'), config)
+    engine.batches = []
+    refine = engine.model.refine
+
+    def refine_or_oom(*args, **kwargs):
+        engine.batches.append(engine.config.patch_batch)
+        if len(engine.batches) <= fail:
+            raise torch.cuda.OutOfMemoryError('CUDA out of memory. Tried to allocate 2.00 GiB')
+        return refine(*args, **kwargs)
+
+    engine.model.refine = refine_or_oom
+    return engine
 
 
 def test_cuda_out_of_memory_is_retried_with_half_the_patch_batch(ros, pair):
-    engine = _small_engine(fail=1)
+    engine = _oom_engine(fail=1)
     node, peer = ros.start(engine=engine)
     peer.listen('disparity')
     peer.wait_matched(node)
     stamp = peer.send(pair_messages(pair))
     assert output_for(peer, 'disparity', stamp, timeout=60).image.width == W
-    assert engine.batches == [4, 2] and engine.config.patch_batch == 2
+    assert engine.batches[:2] == [4, 2] and engine.config.patch_batch == 2
     wait_until(lambda: node.stats.snapshot()['processed'] == 1, what='frame recorded')
     snap = node.stats.snapshot()
     assert (snap['oom_retries'], snap['engine_failures']) == (1, 0)
@@ -180,12 +180,16 @@ def test_cuda_out_of_memory_is_retried_with_half_the_patch_batch(ros, pair):
                                  'retrying with patch_batch 2')
     values = {kv.key: kv.value for kv in node.diagnostic_status().values}
     assert (values['oom retries'], values['patch_batch (effective)']) == ('1', '2')
+    # The parameter follows what runs (a parameter event), and the next frame keeps it.
+    wait_until(lambda: node.get_parameter('patch_batch').value == 2, what='patch_batch 2')
+    stamp = peer.send(pair_messages(pair))
+    output_for(peer, 'disparity', stamp, timeout=60)
+    assert engine.config.patch_batch == 2 and node.stats.snapshot()['oom_retries'] == 1
     ros.stop(node, peer)
 
 
 def test_out_of_memory_at_patch_batch_one_is_an_engine_failure_not_a_crash(ros, pair):
-    engine = _small_engine(fail=10)
-    engine.configure(patch_batch=2)
+    engine = _oom_engine(fail=10, patch_batch=2)
     node, peer = ros.start(engine=engine)
     peer.listen('disparity')
     peer.wait_matched(node)
@@ -196,6 +200,7 @@ def test_out_of_memory_at_patch_batch_one_is_an_engine_failure_not_a_crash(ros, 
     assert snap['oom_retries'] == 1
     assert snap['engine_failure_reasons'] == {'out_of_memory': 1}
     assert node.worker.alive
+    wait_until(lambda: node.get_parameter('patch_batch').value == 1, what='patch_batch 1')
     ros.stop(node, peer)
 
 
@@ -216,7 +221,7 @@ def test_missing_weights_fall_back_to_sgbm_with_an_error_in_diagnostics(ros, pai
 
 
 def test_non_finite_engine_output_is_published_as_invalid_and_counted(ros, pair):
-    class HalfNan:
+    class HalfNan(SgbmEngine):
         name = 'half_nan'
 
         def infer(self, left, right):

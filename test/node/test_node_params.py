@@ -14,6 +14,7 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 from orstereo_ros.engine import create_backend
 from orstereo_ros.engine.engine import EngineConfig, StereoEngine
+from orstereo_ros.engine.sgbm import SgbmEngine
 from orstereo_ros.model.orstereo import build_model
 from orstereo_ros.ros.image_codec import image_to_numpy
 from test.node.harness import fresh_namespace, output_for, pair_messages, rendered, wait_until
@@ -43,8 +44,9 @@ def _set(node, name, value):
      'Parameter occlusion_threshold out of range Min: 0.0, Max: 1.0, value: 1.5'),
     ('phase1_width', 100, 'not a valid step. Min: 64, max: 8192, value: 100, step: 32'),
     ('patch_overlap', 300, r'patch_overlap: expected <= patch_size/2 = 256, got 300'),
-    ('rru_iterations', [0], r'rru_iterations: expected 1 or 2 values in \[1, 64\], got \[0\]'),
-    ('rru_iterations', [1, 2, 3], r'expected 1 or 2 values'),
+    ('phase2_iterations', 65, 'Parameter phase2_iterations out of range'),
+    ('rru_iterations', [0], r'^phase1_iterations: expected a value in \[1, 64\], got 0$'),
+    ('rru_iterations', [1, 2, 3], r'^rru_iterations: expected 1 or 2 values, got \[1, 2, 3\]$'),
     ('initializer', 'magic', r"initializer: expected one of \['network', 'sgbm'\], got 'magic'"),
     ('max_depth', 0.5, 'depth range: expected max_depth > min_depth'),
     ('backend', 'orstereo', 'Trying to set a read-only parameter: backend.'),
@@ -56,11 +58,12 @@ def test_invalid_or_read_only_parameter_is_rejected_with_a_reason(sgbm_node, nam
     node, _ = sgbm_node
     if name == 'max_depth':
         assert _set(node, 'min_depth', 1.0).successful
-    before = node.get_parameter(name).value
+    before = None if name == 'rru_iterations' else node.get_parameter(name).value
     result = _set(node, name, value)
     assert not result.successful
     assert re.search(reason, result.reason), result.reason
-    assert node.get_parameter(name).value == before
+    if before is not None:
+        assert node.get_parameter(name).value == before
 
 
 def test_occlusion_threshold_change_applies_to_the_next_frame(sgbm_node, pair):
@@ -70,15 +73,15 @@ def test_occlusion_threshold_change_applies_to_the_next_frame(sgbm_node, pair):
     reference = create_backend('sgbm', max_disparity=32).infer(pair.left, pair.right).occlusion
     reference = reference * np.linspace(0.0, 1.0, W, dtype=np.float32)[None, :]
 
-    class Graded:  # SGBM with a graded occlusion probability, so thresholds differ
+    class Graded(SgbmEngine):  # SGBM with a graded occlusion probability: thresholds differ
         name = 'graded'
 
         def infer(self, left, right):
-            result = create_backend('sgbm', max_disparity=32).infer(left, right)
+            result = super().infer(left, right)
             result.occlusion = result.occlusion * np.linspace(0, 1, W, dtype=np.float32)[None]
             return result
 
-    node.backend = Graded()
+    node.backend = Graded(EngineConfig(max_disparity=32))
     first = image_to_numpy(output_for(peer, 'occlusion', peer.send(pair_messages(pair))))
     np.testing.assert_array_equal(first == 255, reference > 0.5)
     assert _set(node, 'occlusion_threshold', 0.9).successful
@@ -114,7 +117,7 @@ def test_engine_parameters_are_applied_between_frames(ros, pair):
         phase1_width=64, patch_size=64, patch_overlap=16, phase1_iterations=1,
         phase2_iterations=1), device='cpu')
     node, peer = ros.start(engine=engine)
-    results = node.set_parameters([Parameter('rru_iterations', value=[2, 1]),
+    results = node.set_parameters([Parameter('phase1_iterations', value=2),
                                    Parameter('patch_batch', value=8),
                                    Parameter('patch_overlap', value=8)])
     assert all(r.successful for r in results)

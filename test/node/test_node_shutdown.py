@@ -14,10 +14,12 @@ from test.node.test_stereo_node_main import NodeProcess
 
 ROS_DOMAIN_ID = 53
 # The shipped network with 32 RRU iterations: several seconds per 160x120 set on a 2-core CPU.
-SLOW = ('-p', 'backend:=orstereo', '-p', 'device:=cpu', '-p', 'rru_iterations:=[32, 32]')
+SLOW = ('-p', 'backend:=orstereo', '-p', 'device:=cpu', '-p', 'phase1_iterations:=32', '-p',
+        'phase2_iterations:=32')
 # Slower still (tens of seconds), so that the set is surely in flight when the second signal
 # comes, however idle the machine: the test does not wait for it.
-SLOWER = ('-p', 'backend:=orstereo', '-p', 'device:=cpu', '-p', 'rru_iterations:=[64, 64]')
+SLOWER = ('-p', 'backend:=orstereo', '-p', 'device:=cpu', '-p', 'phase1_iterations:=64', '-p',
+          'phase2_iterations:=64')
 
 
 def _values(peer: Peer, name: str) -> dict[str, str] | None:

@@ -1,5 +1,6 @@
 """Parameter declarations (no DDS): config/orstereo.yaml holds exactly the declared defaults,
-descriptors carry ranges, and check_change gives reasons."""
+descriptors carry ranges, and check_change gives reasons (test_param_source.py checks the
+running node, the docs and the command lines against the same table)."""
 
 from __future__ import annotations
 
@@ -25,27 +26,29 @@ def test_default_backend_is_orstereo_with_the_shipped_weights():
     assert (P.SPECS['backend'].default, P.SPECS['weights'].default) == ('orstereo', '')
 
 
-def test_default_engine_parameters_match_the_engine_defaults():
+def test_engine_parameters_are_the_engine_settings_with_their_defaults():
     cfg = EngineConfig()
-    for name in ('phase1_width', 'patch_size', 'patch_overlap', 'patch_batch', 'initializer',
-                 'max_disparity'):
+    assert P.ENGINE_PARAMS == ('weights', 'device', 'precision', 'phase1_width', 'patch_size',
+                               'patch_overlap', 'phase1_iterations', 'phase2_iterations',
+                               'patch_batch', 'initializer', 'max_disparity')
+    assert P.engine_config({s.name: s.default for s in P.PARAMS}) == cfg
+    for name in P.ENGINE_PARAMS:
         assert P.SPECS[name].default == getattr(cfg, name), name
-    assert P.SPECS['rru_iterations'].default == [cfg.phase1_iterations, cfg.phase2_iterations]
+    assert 'rru_iterations' not in P.SPECS and 'rru_iterations' in P.ALIASES
 
 
 def test_descriptors_carry_types_ranges_and_read_only_flags():
-    d = P.SPECS['phase1_width'].descriptor()
+    d = P.descriptor(P.SPECS['phase1_width'])
     assert d.type == ParameterType.PARAMETER_INTEGER and not d.read_only
     assert (d.integer_range[0].from_value, d.integer_range[0].to_value,
             d.integer_range[0].step) == (64, 8192, 32)
-    d = P.SPECS['occlusion_threshold'].descriptor()
+    d = P.descriptor(P.SPECS['occlusion_threshold'])
     assert (d.floating_point_range[0].from_value, d.floating_point_range[0].to_value) == \
         (0.0, 1.0)
-    assert P.SPECS['queue_size'].descriptor().read_only
-    assert P.SPECS['backend'].descriptor().additional_constraints == \
+    assert P.descriptor(P.SPECS['queue_size']).read_only
+    assert P.descriptor(P.SPECS['backend']).additional_constraints == \
         'one of orstereo, orstereo_phase1, sgbm'
-    assert P.SPECS['rru_iterations'].descriptor().type == \
-        ParameterType.PARAMETER_INTEGER_ARRAY
+    assert P.alias_descriptor('rru_iterations').type == ParameterType.PARAMETER_INTEGER_ARRAY
     assert all(spec.description for spec in P.PARAMS)
 
 
@@ -75,14 +78,20 @@ def test_check_change_accepts_valid_values_and_unknown_names():
     assert P.check_change('use_sim_time', True, defaults) is None
 
 
-def test_engine_changes_split_rru_iterations_per_phase():
-    assert P.engine_changes({'rru_iterations': [3], 'patch_batch': 2, 'use_color': False}) == \
+def test_engine_changes_are_the_settings_that_differ_and_the_alias_sets_both_phases():
+    defaults = {spec.name: spec.default for spec in P.PARAMS}
+    new = {**defaults, **P.changed_values('rru_iterations', [3]), 'patch_batch': 2,
+           'use_color': False}
+    assert P.engine_changes(defaults, new) == \
         {'phase1_iterations': 3, 'phase2_iterations': 3, 'patch_batch': 2}
-    assert P.engine_changes({'rru_iterations': [4, 6]}) == \
+    assert P.changed_values('rru_iterations', [4, 6]) == \
         {'phase1_iterations': 4, 'phase2_iterations': 6}
-    assert P.check_engine_config(EngineConfig(), {'patch_size': 96, 'patch_overlap': 60}) == \
-        'patch_overlap must be in [0, patch_size/2=48], got 60'
-    assert P.check_engine_config(EngineConfig(), {'patch_size': 96}) is None
+    # the disparity window is the engine's max_disparity
+    assert P.engine_changes(defaults, {**defaults, 'min_disparity': 8,
+                                       'disparity_range': 24}) == {'max_disparity': 32}
+    assert P.check_change('patch_size', 96, {**defaults, 'patch_overlap': 60}) == \
+        'patch_overlap: expected <= patch_size/2 = 48, got 60'
+    assert P.check_change('patch_size', 96, defaults) is None
 
 
 def test_disparity_window_is_min_plus_range_or_max_disparity():

@@ -134,7 +134,8 @@ def test_node_loads_a_checkpoint_given_as_weights_and_runs_orstereo(ros, tmp_pat
     save_checkpoint(weights, build_model('small'))
     ns = fresh_namespace()
     node = NodeProcess(ns, '-p', f'weights:={weights}', '-p', 'device:=cpu',
-                       '-p', 'rru_iterations:=[1, 1]', '-p', 'max_disparity:=64')
+                       '-p', 'phase1_iterations:=1', '-p', 'phase2_iterations:=1',
+                       '-p', 'max_disparity:=64')
     peer = ros.peer(ns)
     try:
         node.wait_ready()

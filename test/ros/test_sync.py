@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from types import SimpleNamespace
 
 import pytest
@@ -275,3 +276,79 @@ def test_approximate_matching_terminates_when_the_closest_picks_straddle_the_piv
     assert not worker.is_alive(), 'the synchronizer loops forever'
     assert found[-1] == StereoSet('left_image@2', 'left_info@2.5', 'right_image@5',
                                   'right_info@2.5', 2 * MS)
+
+
+# -- cache_camera_info: the images are matched, the camera_infos cached ---------------------
+
+def _info(stamp_ms: float) -> SimpleNamespace:
+    """A stand-in camera_info stamped `stamp_ms` (the synchronizer only stores it)."""
+    return SimpleNamespace(name=f'info@{stamp_ms:g}')
+
+
+def _image(stamp_ms: float) -> SimpleNamespace:
+    ns = int(round(stamp_ms * MS))
+    return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(
+        sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+
+
+def test_cached_mode_matches_the_images_and_attaches_the_info_of_their_stamp():
+    sync = StereoSynchronizer(cache_camera_info=True)
+    for t in (0, 33):
+        for side in ('left', 'right'):
+            sync.add(f'{side}_info', _info(t), t * MS)
+    found = None
+    for t in (0, 33, 66):
+        for side in ('left', 'right'):
+            found = sync.add(f'{side}_image', _image(t), t * MS) or found
+        assert found.stamp_ns == t * MS
+        taken = sync.take(timeout=0)
+        # the info of the stamp while there is one, else the newest
+        assert taken.left_info.name == taken.right_info.name == f'info@{min(t, 33):g}'
+    stats = sync.stats
+    assert (stats['matched'], stats['unmatched'], stats['received']) == (3, 0, 10)
+    assert sync.has_camera_info
+
+
+def test_take_waits_briefly_for_an_info_in_flight_then_stops_waiting():
+    sync = StereoSynchronizer(cache_camera_info=True, info_wait=1.0)
+    sync.add('left_info', _info(0), 0)
+    sync.add('right_info', _info(0), 0)
+    for side in ('left', 'right'):
+        sync.add(f'{side}_image', _image(50), 50 * MS)
+    late = threading.Timer(0.05, lambda: [sync.add(f'{s}_info', _info(50), 50 * MS)
+                                          for s in ('left', 'right')])
+    late.start()
+    assert sync.take(timeout=1.0).left_info.name == 'info@50'
+    late.join()
+    # No info for 100 ms: one wait that times out, then the newest without waiting.
+    sync.info_wait = 0.05
+    for stamp in (100, 150):
+        for side in ('left', 'right'):
+            sync.add(f'{side}_image', _image(stamp), stamp * MS)
+        began = time.monotonic()
+        assert sync.take(timeout=1.0).right_info.name == 'info@50'
+        waited = time.monotonic() - began
+        assert waited >= 0.04 if stamp == 100 else waited < 0.04
+
+
+def test_feed_holds_a_set_for_its_info_and_drain_counts_the_leftovers():
+    lost = []
+    sync = StereoSynchronizer(cache_camera_info=True, info_wait_sets=1,
+                              on_discard=lambda stream, stamp: lost.append((stream, stamp)))
+    out = []
+    for t in (0, 100, 200):
+        out += sync.feed('left_image', _image(t), t * MS)
+        out += sync.feed('right_image', _image(t), t * MS)
+        if t == 0:
+            assert out == []  # the info of stamp 0 is still to come (logged after the images)
+            out += sync.feed('left_info', _info(0), 0)
+            assert out == []  # and the right one
+            out += sync.feed('right_info', _info(0), 0)
+            assert [s.stamp_ns for s in out] == [0]
+    # 100 and 200 have no info of their own: 100 goes once a later set waits behind it.
+    assert [s.stamp_ns // MS for s in out] == [0, 100]
+    out += sync.feed('left_image', _image(300), 300 * MS)  # no right partner
+    out += sync.drain()
+    assert [s.stamp_ns // MS for s in out] == [0, 100, 200]
+    assert all(s.left_info.name == 'info@0' for s in out)
+    assert lost == [('left_image', 300 * MS)] and sync.stats['queued'] == 0

@@ -1,0 +1,159 @@
+"""EngineConfig: every backend setting, with its metadata (settings.Setting) and its one
+validator. The node's engine parameters, config/orstereo.yaml, docs/NODE.md and the CLIs'
+--params-file all come from here (no torch needed)."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from orstereo_ros.errors import ConfigError
+from orstereo_ros.settings import Setting, setting, settings_of
+
+__all__ = ['ALIASES', 'ALIAS_DESCRIPTION', 'ENGINE_SETTINGS', 'INITIALIZERS', 'ITERATIONS',
+           'PRECISIONS', 'SIZE_STEP', 'SPECS', 'EngineConfig', 'alias_values', 'expand_aliases',
+           'overlap_problem']
+
+PRECISIONS = ('fp32', 'fp16', 'bf16')
+INITIALIZERS = ('network', 'sgbm')
+SIZE_STEP = 32  # = model.orstereo.SIZE_MULTIPLE (test/engine checks)
+ITERATIONS = (1, 64)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EngineConfig:
+    """The settings of a stereo backend. Static ones (live=False) are read when the backend is
+    built; live ones may change between frames (StereoBackend.configure). The sgbm backend
+    uses max_disparity only. Each field's Setting holds its range and description."""
+
+    weights: str = setting('', 'safetensors checkpoint of the learned backends; empty = the '
+                           'shipped weights (orstereo_ros/weights/ in the installed package)',
+                           live=False)
+    device: str = setting('auto', 'torch device (auto = cuda if available, else cpu)',
+                          choices=('auto', 'cpu', 'cuda', 'cuda:N'),
+                          pattern=r'auto|cpu|cuda(:\d+)?', live=False)
+    precision: str = setting('fp32', 'inference precision on CUDA (CPU always runs fp32)',
+                             choices=PRECISIONS, live=False)
+    phase1_width: int = setting(1024, 'width of the phase-1 pass (px); narrower inputs run '
+                                'phase 1 only', low=64, high=8192, step=SIZE_STEP)
+    patch_size: int = setting(512, 'phase-2 patch side (px)', low=64, high=4096,
+                              step=SIZE_STEP)
+    patch_overlap: int = setting(32, 'overlap of neighbouring phase-2 patches (px, at most '
+                                 'patch_size/2)', low=0, high=2048)
+    phase1_iterations: int = setting(4, 'RRU iterations of phase 1', low=ITERATIONS[0],
+                                     high=ITERATIONS[1])
+    phase2_iterations: int = setting(4, 'RRU iterations of phase 2 (per patch)',
+                                     low=ITERATIONS[0], high=ITERATIONS[1])
+    patch_batch: int = setting(4, 'phase-2 patches per forward pass (bounds GPU memory; '
+                               'halved on CUDA out-of-memory, and this parameter follows)',
+                               low=1, high=256)
+    initializer: str = setting('sgbm', 'phase-1 initial disparity: sgbm (OpenCV SGBM, refined '
+                               'by RRU + NLR) or network (BDE + BME)', choices=INITIALIZERS)
+    max_disparity: int = setting(256, 'disparity search range at full resolution (px); sgbm '
+                                 'rounds it up to a multiple of 16', low=1, high=4096)
+    # Not a setting: set by the backend's name (orstereo_phase1 stops after phase 1).
+    two_phase: bool = True
+
+    def __post_init__(self) -> None:
+        for spec in ENGINE_SETTINGS:
+            reason = spec.check(getattr(self, spec.name))
+            if reason is not None:
+                raise ConfigError(reason)
+        reason = overlap_problem(self.patch_size, self.patch_overlap)
+        if reason is not None:
+            raise ConfigError(reason)
+
+    def replace(self, **changes: Any) -> EngineConfig:
+        """A copy with `changes` (aliases expanded), validated.
+
+        Raises:
+            ConfigError: an unknown name or a value the validator rejects.
+        """
+        changes = expand_aliases(changes)
+        unknown = sorted(set(changes) - _FIELDS)
+        if unknown:
+            raise ConfigError(f'unknown engine setting {unknown[0]!r}; expected one of '
+                              f'{sorted(_FIELDS)}')
+        return dataclasses.replace(self, **changes)
+
+    def reconfigure(self, **changes: Any) -> EngineConfig:
+        """replace() for a backend that is running: live settings only.
+
+        Raises:
+            ConfigError: as replace(), or a static setting (build a new backend for it).
+        """
+        changes = expand_aliases(changes)
+        static = sorted(n for n in changes if n in _STATIC)
+        if static:
+            raise ConfigError(f'{static[0]}: not live (read when the backend is built)')
+        return self.replace(**changes)
+
+    def settings(self) -> dict[str, Any]:
+        """{name: value} of the settings (the fields that are parameters)."""
+        return {spec.name: getattr(self, spec.name) for spec in ENGINE_SETTINGS}
+
+
+ENGINE_SETTINGS: tuple[Setting, ...] = settings_of(EngineConfig)
+_FIELDS = {f.name for f in dataclasses.fields(EngineConfig)}
+_STATIC = {s.name for s in ENGINE_SETTINGS if not s.live}
+
+# Deprecated names -> the settings they set (each gets the alias's value for it).
+ALIASES: dict[str, tuple[str, ...]] = {'rru_iterations': ('phase1_iterations',
+                                                          'phase2_iterations')}
+ALIAS_DESCRIPTION = ('deprecated alias: [phase 1, phase 2] (one value = both) sets '
+                     'phase1_iterations and phase2_iterations')
+
+
+def overlap_problem(patch_size: int, patch_overlap: int) -> str | None:
+    """The one rule between patch_size and patch_overlap: why they do not fit, or None."""
+    if patch_overlap > patch_size // 2:
+        return (f'patch_overlap: expected <= patch_size/2 = {patch_size // 2}, got '
+                f'{patch_overlap}')
+    return None
+
+
+def _future_warning(message: str) -> None:
+    warnings.warn(message, FutureWarning, stacklevel=4)
+
+
+def alias_values(name: str, value: Any) -> dict[str, Any]:
+    """{setting: value} that alias `name` := `value` sets (an int, or one value per setting,
+    or one for all).
+
+    Raises:
+        ConfigError: a value of the wrong length; each value is checked by its setting.
+    """
+    targets = ALIASES[name]
+    vals = [value] if isinstance(value, int) else list(value)
+    if len(vals) not in (1, len(targets)):
+        raise ConfigError(f'{name}: expected 1 or {len(targets)} values, got {vals}')
+    out = dict(zip(targets, vals * len(targets) if len(vals) == 1 else vals, strict=True))
+    for target, val in out.items():
+        reason = SPECS[target].check(val)
+        if reason is not None:
+            raise ConfigError(reason)
+    return out
+
+
+def expand_aliases(values: Mapping[str, Any],
+                   warn: Callable[[str], None] = _future_warning) -> dict[str, Any]:
+    """`values` with each deprecated alias replaced by the settings it sets (an alias wins
+    over them); `warn` is told once per alias used (a FutureWarning by default).
+
+    Raises:
+        ConfigError: see alias_values.
+    """
+    out = {k: v for k, v in values.items() if k not in ALIASES}
+    for name in ALIASES:
+        if name in values and values[name] is not None:
+            changes = alias_values(name, values[name])
+            warn(f'{name} is deprecated: use {" and ".join(ALIASES[name])} (set to '
+                 f'{list(changes.values())})')
+            out.update(changes)
+    return out
+
+
+SPECS: dict[str, Setting] = {s.name: s for s in ENGINE_SETTINGS}

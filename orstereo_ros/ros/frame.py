@@ -1,0 +1,495 @@
+"""One stereo frame, from a synchronized set to every output message: the pipeline that the live
+node (ros/node.py) and offline bags (bag/process.py) share, so that both give the same
+messages for the same input (docs/NODE.md, Topics).
+
+- decode_frame: the set's images as engine arrays, its geometry and the outputs' header. Bad
+  input raises a FrameError subclass whose type gives the drop reason (`reason`).
+- run_backend + check_result: the backend on the pair (CUDA out-of-memory retried with a
+  smaller patch_batch), and its output checked; failures raise an EngineFailure subclass.
+- build_outputs: the output messages (keys of OUTPUTS) of a checked result.
+- process_frame: the three in a row (what process_bag runs per frame).
+
+Pure: no rclpy node machinery, only message types, so it runs without a running node.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
+
+import numpy as np
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from std_msgs.msg import Header
+from stereo_msgs.msg import DisparityImage
+
+from orstereo_ros.engine.confidence import confidence_of
+from orstereo_ros.engine.result import StereoResult
+from orstereo_ros.errors import InputError, OrstereoError
+from orstereo_ros.geometry import StereoGeometry
+from orstereo_ros.ros.image_codec import (
+    image_to_rgb,
+    is_compressed,
+    make_header,
+    numpy_to_image,
+    scale_float_pair,
+    stereo_image_to_array,
+)
+from orstereo_ros.ros.messages import (
+    camera_info_with_header,
+    make_depth_image,
+    make_disparity_image,
+    make_point_cloud,
+)
+from orstereo_ros.ros.sync import StereoSet
+from orstereo_ros.ros.worker import infer_with_oom_retry, oom_error_types
+from orstereo_ros.visualize import colorize_disparity
+
+if TYPE_CHECKING:
+    from orstereo_ros.engine import StereoBackend
+
+__all__ = [
+    'OUTPUTS', 'CameraInfoError', 'CameraInfoSizeError', 'DecodeError', 'DecodedFrame',
+    'EncodingError', 'EncodingMismatchError', 'EngineFailure', 'EngineNonFiniteError',
+    'EngineOutOfMemoryError', 'EngineShapeError', 'FrameError', 'FrameOutputs', 'FrameResult',
+    'ImageSizeError', 'MalformedImageError', 'NonFiniteInputError', 'OutputSettings',
+    'build_outputs', 'check_result', 'decode_frame', 'process_frame', 'run_backend',
+]
+
+# output key -> (topic, message type); topics relative, so namespaces and remaps apply.
+OUTPUTS: dict[str, tuple[str, type]] = {
+    'disparity': ('disparity', DisparityImage),
+    'depth': ('depth/image_rect', Image),  # REP 118, with depth/camera_info as its sibling
+    'depth_info': ('depth/camera_info', CameraInfo),
+    'occlusion': ('occlusion', Image),
+    'occlusion_probability': ('occlusion_probability', Image),
+    'points2': ('points2', PointCloud2),
+    'confidence': ('confidence', Image),
+    'disparity_color': ('disparity/image_color', Image),
+}
+GEOMETRY_OUTPUTS = ('depth', 'depth_info', 'points2')  # need camera_info
+
+
+# -- errors ---------------------------------------------------------------------------------
+
+class FrameError(InputError):
+    """A set dropped as bad input; the class attribute `reason` is the counter it goes under
+    (/diagnostics 'bad input: <reason>')."""
+
+    reason: ClassVar[str] = 'bad_input'
+
+
+class ImageSizeError(FrameError):
+    """Left and right differ in size, or the images are too small."""
+
+    reason = 'size_mismatch'
+
+
+class EncodingMismatchError(FrameError):
+    """Left and right have different encodings (or decode differently)."""
+
+    reason = 'encoding_mismatch'
+
+
+class EncodingError(FrameError):
+    """An encoding or CompressedImage format the engine does not read."""
+
+    reason = 'encoding'
+
+
+class MalformedImageError(FrameError):
+    """An Image whose data length or step does not fit its size."""
+
+    reason = 'malformed'
+
+
+class DecodeError(FrameError):
+    """A CompressedImage payload that does not decode."""
+
+    reason = 'decode'
+
+
+class NonFiniteInputError(FrameError):
+    """NaN or inf in a float image."""
+
+    reason = 'non_finite'
+
+
+class CameraInfoError(FrameError):
+    """camera_info that is not a rectified pair (or has no usable baseline)."""
+
+    reason = 'camera_info_invalid'
+
+
+class CameraInfoSizeError(FrameError):
+    """camera_info of another size than the images."""
+
+    reason = 'camera_info_size'
+
+
+class EngineFailure(OrstereoError):
+    """The backend failed on a set; `reason` is its counter ('engine failure: <reason>')."""
+
+    reason: ClassVar[str] = 'exception'
+
+
+class EngineOutOfMemoryError(EngineFailure):
+    """CUDA out of memory even at patch_batch 1."""
+
+    reason = 'out_of_memory'
+
+
+class EngineShapeError(EngineFailure):
+    """The backend returned arrays of another shape than the pair."""
+
+    reason = 'bad_shape'
+
+
+class EngineNonFiniteError(EngineFailure):
+    """The backend returned no finite disparity at all."""
+
+    reason = 'non_finite_output'
+
+
+# -- settings -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class OutputSettings:
+    """How a frame's outputs are built: the node's output parameters (docs/NODE.md).
+
+    min_disparity / max_disparity: the search window in raw px (DisparityImage fields,
+    colour map range; disparities below min_disparity are invalid). max_depth 0 = no limit.
+    """
+
+    min_disparity: float = 0.0
+    max_disparity: float = 256.0
+    occlusion_threshold: float = 0.5
+    min_confidence: float = 0.0
+    use_color: bool = True
+    organized: bool = True
+    padded: bool = True
+    stride: int = 1
+    min_depth: float = 0.0
+    max_depth: float = 0.0
+    drop_occluded: bool = True
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, Any], window: tuple[float, float]
+                    ) -> OutputSettings:
+        """From the node's parameter values and its disparity window (params.disparity_window)."""
+        return cls(min_disparity=float(window[0]), max_disparity=float(window[1]),
+                   occlusion_threshold=float(values['occlusion_threshold']),
+                   min_confidence=float(values['min_confidence']),
+                   use_color=bool(values['use_color']),
+                   organized=bool(values['point_cloud_organized']),
+                   padded=not values['avoid_point_cloud_padding'],
+                   stride=int(values['point_cloud_stride']),
+                   min_depth=float(values['min_depth']), max_depth=float(values['max_depth']),
+                   drop_occluded=bool(values['point_cloud_drop_occluded']))
+
+
+# -- decode ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """A set ready for the engine.
+
+    Attributes:
+        stamp_ns: the left image's stamp.
+        left, right: engine arrays ((H, W) or (H, W, 3); floats in [0, 1]).
+        header: the outputs' header: the left image's stamp, the left optical frame (the left
+            camera_info's frame_id, or the left image's without one).
+        geometry: from the camera_infos; None when a side has none (`missing_info`).
+        left_info: the left camera_info (depth/camera_info), or None.
+        missing_info: the sides without camera_info ('left', 'right').
+        rescaled: (lo, hi) observed when a float pair outside [0, 1] was scaled, else None.
+        encoding: the left image's encoding (or CompressedImage format).
+    """
+
+    stamp_ns: int
+    left: np.ndarray
+    right: np.ndarray
+    header: Header
+    geometry: StereoGeometry | None
+    left_info: Any
+    missing_info: tuple[str, ...]
+    rescaled: tuple[float, float] | None
+    encoding: str
+
+
+def decode_frame(found: StereoSet) -> DecodedFrame:
+    """Decode a synchronized set (raw Image or CompressedImage pairs).
+
+    Raises:
+        FrameError: a subclass naming the reason (bad images first, then camera_info).
+    """
+    li, ri = found.left_image, found.right_image
+    if is_compressed(li) or is_compressed(ri):
+        left, right = _decode_compressed(li, ri)
+    else:
+        left, right = _decode_raw(li, ri)
+    left, right, observed = scale_float_pair(left, right)
+    missing = tuple(side for side, info in (('left', found.left_info),
+                                            ('right', found.right_info)) if info is None)
+    geometry = None if missing else _geometry(found.left_info, found.right_info,
+                                              left.shape[:2])
+    return DecodedFrame(stamp_ns=found.stamp_ns, left=left, right=right,
+                        header=output_header(found), geometry=geometry,
+                        left_info=found.left_info, missing_info=missing, rescaled=observed,
+                        encoding=str(getattr(li, 'encoding', getattr(li, 'format', ''))))
+
+
+def output_header(found: StereoSet) -> Header:
+    """The left image's stamp with the left optical frame (camera_info's, else the image's)."""
+    info = found.left_info
+    frame = info.header.frame_id if info is not None else ''
+    return make_header(found.left_image.header,
+                       frame_id=frame or found.left_image.header.frame_id)
+
+
+def _check_sizes(left: tuple[int, int], right: tuple[int, int]) -> None:
+    """(height, width) of both images: equal, and at least 2x2."""
+    if left != right:
+        raise ImageSizeError(f'left and right images differ in size: left {left[1]}x{left[0]}, '
+                             f'right {right[1]}x{right[0]}')
+    if min(left) < 2:
+        raise ImageSizeError(f'image too small: {left[1]}x{left[0]}')
+
+
+def _decode_raw(li: Any, ri: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Two sensor_msgs/Image: same encoding and size, decodable, finite."""
+    if li.encoding != ri.encoding:
+        raise EncodingMismatchError(f'left and right encodings differ: left {li.encoding!r}, '
+                                    f'right {ri.encoding!r}')
+    _check_sizes((li.height, li.width), (ri.height, ri.width))
+    images = []
+    for side, msg in (('left', li), ('right', ri)):
+        try:
+            img = image_to_rgb(msg)
+        except InputError as err:
+            cls = EncodingError if 'encoding' in str(err).split(':')[0] else MalformedImageError
+            raise cls(f'{side} image: {err}') from err
+        _check_finite(img, f'{side} image ({msg.encoding})')
+        images.append(img)
+    return images[0], images[1]
+
+
+def _decode_compressed(li: Any, ri: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Two CompressedImage (jpeg / png): decodable, and decoding alike."""
+    images = []
+    for side, msg in (('left', li), ('right', ri)):
+        try:
+            images.append(stereo_image_to_array(msg))
+        except InputError as err:
+            cls = EncodingError if str(err).startswith('encoding') else DecodeError
+            raise cls(f'{side} image: {err}') from err
+    left, right = images
+    if left.dtype != right.dtype or left.ndim != right.ndim:
+        raise EncodingMismatchError(
+            f'left and right images decode differently: left {left.dtype} '
+            f'x{left.shape[2:] or 1}, right {right.dtype} x{right.shape[2:] or 1} '
+            f'({getattr(li, "format", "")!r}, {getattr(ri, "format", "")!r})')
+    _check_sizes(left.shape[:2], right.shape[:2])
+    return left, right
+
+
+def _check_finite(img: np.ndarray, what: str) -> None:
+    if img.dtype.kind == 'f' and not np.isfinite(img).all():
+        bad = int(np.count_nonzero(~np.isfinite(img)))
+        raise NonFiniteInputError(f'{what}: {bad} NaN/inf pixels')
+
+
+def _geometry(left_info: Any, right_info: Any, shape: tuple[int, int]) -> StereoGeometry:
+    try:
+        geometry = StereoGeometry.from_camera_info(left_info, right_info)
+    except InputError as err:
+        raise CameraInfoError(f'camera_info: {err}') from err
+    try:
+        geometry.check_image_size(*shape)
+    except InputError as err:
+        raise CameraInfoSizeError(str(err)) from err
+    return geometry
+
+
+# -- engine ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FrameResult:
+    """A checked engine result.
+
+    Attributes:
+        disparity: (H, W) float32 raw px; NaN where the engine gave NaN/inf or below
+            min_disparity (published invalid).
+        occlusion: (H, W) float32 probability in [0, 1] (NaN read as occluded).
+        confidence: (H, W) float32 in [0, 1].
+        timings: the engine's seconds per stage.
+        non_finite: pixels the engine returned NaN/inf for (published invalid).
+        confidence_shape: the shape of a confidence that did not fit the pair and was
+            replaced by 1 - occlusion; None when it fitted.
+    """
+
+    disparity: np.ndarray
+    occlusion: np.ndarray
+    confidence: np.ndarray
+    timings: Mapping[str, float]
+    non_finite: int = 0
+    confidence_shape: tuple[int, ...] | None = None
+
+
+def run_backend(backend: StereoBackend, frame: DecodedFrame,
+                on_oom_retry: Callable[[int, int], None] | None = None) -> StereoResult:
+    """backend.infer on the frame's pair, CUDA out-of-memory retried (worker.py).
+
+    Raises:
+        EngineFailure: EngineOutOfMemoryError at patch_batch 1, EngineFailure for anything
+            else the backend raises.
+    """
+    try:
+        return infer_with_oom_retry(backend, frame.left, frame.right, on_oom_retry)
+    except oom_error_types() as err:
+        raise EngineOutOfMemoryError(f'CUDA out of memory at patch_batch 1: {err}') from err
+    except Exception as err:  # noqa: BLE001  (an engine failure is one counted set)
+        raise EngineFailure(f'engine failed: {type(err).__name__}: {err}') from err
+
+
+def check_result(result: StereoResult, shape: tuple[int, int], min_disparity: float = 0.0
+                 ) -> FrameResult:
+    """Check a result against the pair's (H, W) and make it publishable.
+
+    Raises:
+        EngineShapeError: disparity or occlusion of another shape.
+        EngineNonFiniteError: no finite disparity at all.
+    """
+    disp = np.asarray(result.disparity, dtype=np.float32)
+    occ = np.asarray(result.occlusion, dtype=np.float32)
+    if disp.shape != shape or occ.shape != shape:
+        raise EngineShapeError(f'engine returned disparity {disp.shape} / occlusion '
+                               f'{occ.shape} for a {shape} pair')
+    finite = np.isfinite(disp)
+    non_finite = int(np.count_nonzero(~finite))
+    if non_finite == disp.size:
+        raise EngineNonFiniteError(f'engine returned {non_finite} NaN/inf disparities and no '
+                                   f'finite one; set dropped')
+    if non_finite:
+        disp = np.where(finite, disp, np.float32(np.nan))
+    if min_disparity > 0:  # below min_disparity is invalid (DisparityImage.msg)
+        with np.errstate(invalid='ignore'):
+            disp = np.where(disp >= min_disparity, disp, np.float32(np.nan))
+    occ = np.nan_to_num(occ, nan=1.0, posinf=1.0, neginf=0.0)
+    conf = confidence_of(result)
+    bad_conf = None
+    if conf.shape != shape:
+        bad_conf = tuple(conf.shape)
+        conf = confidence_of(replace(result, confidence=None))
+    return FrameResult(disp, occ, conf, dict(result.timings), non_finite, bad_conf)
+
+
+# -- outputs --------------------------------------------------------------------------------
+
+def build_outputs(frame: DecodedFrame, result: FrameResult, settings: OutputSettings,
+                  wanted: Collection[str], colour: np.ndarray | None = None
+                  ) -> dict[str, Any]:
+    """The messages of the `wanted` outputs (keys of OUTPUTS), in publishing order, all with
+    frame.header. depth, depth_info and points2 need a geometry (left out without one).
+
+    Args:
+        colour: the cloud's colour image (None = the left image), used with use_color.
+    """
+    out = _image_outputs(frame, result, settings, wanted)
+    if frame.geometry is not None:
+        out.update(_geometry_outputs(frame, result, settings, wanted, colour))
+    return out
+
+
+def _image_outputs(frame: DecodedFrame, result: FrameResult, settings: OutputSettings,
+                   wanted: Collection[str]) -> dict[str, Any]:
+    """disparity, disparity_color, confidence, occlusion, occlusion_probability."""
+    header, out = frame.header, {}
+    if 'disparity' in wanted:
+        out['disparity'] = disparity_message(result.disparity, frame.geometry, header,
+                                             settings)
+    if 'disparity_color' in wanted:
+        out['disparity_color'] = disparity_colour_image(result.disparity, header, settings)
+    if 'confidence' in wanted:
+        out['confidence'] = numpy_to_image(result.confidence, '32FC1', header=header)
+    if 'occlusion' in wanted:
+        mask = np.where(result.occlusion > settings.occlusion_threshold, np.uint8(255),
+                        np.uint8(0))
+        out['occlusion'] = numpy_to_image(mask, 'mono8', header=header)
+    if 'occlusion_probability' in wanted:
+        out['occlusion_probability'] = numpy_to_image(result.occlusion, '32FC1', header=header)
+    return out
+
+
+def _geometry_outputs(frame: DecodedFrame, result: FrameResult, settings: OutputSettings,
+                      wanted: Collection[str], colour: np.ndarray | None) -> dict[str, Any]:
+    """depth, depth_info and points2 (min_confidence applies to them, not to the disparity)."""
+    geometry, header, out = frame.geometry, frame.header, {}
+    disparity = result.disparity
+    if settings.min_confidence > 0:
+        disparity = np.where(result.confidence >= settings.min_confidence, disparity,
+                             np.float32(np.nan))
+    if 'depth' in wanted:
+        out['depth'] = make_depth_image(geometry.depth_from_disparity(disparity), header)
+    if 'depth_info' in wanted:
+        out['depth_info'] = camera_info_with_header(frame.left_info, header)
+    if 'points2' in wanted:
+        occluded = result.occlusion > settings.occlusion_threshold
+        cloud_colour = (frame.left if colour is None else colour) if settings.use_color \
+            else None
+        out['points2'] = make_point_cloud(
+            disparity, geometry, header, colour=cloud_colour, organized=settings.organized,
+            padded=settings.padded, stride=settings.stride, min_depth=settings.min_depth,
+            max_depth=settings.max_depth if settings.max_depth > 0 else math.inf,
+            mask=~occluded if settings.drop_occluded else None)
+    return out
+
+
+def disparity_message(disparity: np.ndarray, geometry: StereoGeometry | None, header: Header,
+                      settings: OutputSettings) -> DisparityImage:
+    """The DisparityImage over the search window; without calibration f = t = 0 (unknown)
+    and the values are raw disparities."""
+    window = dict(min_disparity=settings.min_disparity, max_disparity=settings.max_disparity)
+    if geometry is not None:
+        return make_disparity_image(disparity, geometry, header, **window)
+    h, w = disparity.shape
+    unknown = StereoGeometry(fx=1.0, fy=1.0, cx=0.0, cy=0.0, cx_right=0.0, baseline=1.0,
+                             width=w, height=h)
+    msg = make_disparity_image(disparity, unknown, header, **window)
+    msg.f = 0.0
+    msg.t = 0.0
+    return msg
+
+
+def disparity_colour_image(disparity: np.ndarray, header: Header, settings: OutputSettings
+                           ) -> Image:
+    """bgr8, turbo over the search window, invalid (NaN, d <= 0) black."""
+    with np.errstate(invalid='ignore'):
+        shown = np.where(disparity > 0, disparity, np.float32(np.nan))
+    rgb = colorize_disparity(shown, settings.min_disparity, settings.max_disparity)
+    return numpy_to_image(np.ascontiguousarray(rgb[:, :, ::-1]), 'bgr8', header=header)
+
+
+# -- the whole frame ------------------------------------------------------------------------
+
+class FrameOutputs(NamedTuple):
+    """What process_frame made of one set."""
+
+    frame: DecodedFrame
+    result: FrameResult
+    messages: dict[str, Any]
+
+
+def process_frame(backend: StereoBackend, found: StereoSet, settings: OutputSettings,
+                  wanted: Collection[str], *, colour: np.ndarray | None = None,
+                  on_oom_retry: Callable[[int, int], None] | None = None) -> FrameOutputs:
+    """decode_frame, run_backend, check_result and build_outputs on one set.
+
+    Raises:
+        FrameError: bad input. EngineFailure: the backend failed or gave unusable output.
+    """
+    frame = decode_frame(found)
+    result = check_result(run_backend(backend, frame, on_oom_retry), frame.left.shape[:2],
+                          settings.min_disparity)
+    return FrameOutputs(frame, result, build_outputs(frame, result, settings, wanted, colour))
