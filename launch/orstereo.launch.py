@@ -22,6 +22,8 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from orstereo_ros.ros.frame import OUTPUTS
+
 # argument -> (default, description); '' = keep the params_file value
 OVERRIDES = {
     'backend': ('', 'orstereo | orstereo_phase1 | sgbm'),
@@ -31,8 +33,7 @@ OVERRIDES = {
     'always_process': ('', 'true: process without subscribers (bag runs)'),
     'image_transport': ('', 'raw | compressed (<side>/image_rect/compressed)'),
 }
-OUTPUT_TOPICS = ('disparity', 'depth/image_rect', 'depth/camera_info', 'occlusion',
-                 'occlusion_probability', 'points2', 'confidence', 'disparity/image_color')
+OUTPUT_TOPICS = tuple(topic for topic, _ in OUTPUTS.values())  # each gets a <topic>_topic remap
 
 
 def _join(namespace: str, name: str) -> str:

@@ -20,11 +20,28 @@ import numpy as np
 
 from orstereo_ros.errors import InputError
 
-__all__ = ['MiddleburyCalib', 'StereoGeometry', 'read_middlebury_calib']
+__all__ = ['MiddleburyCalib', 'StereoGeometry', 'read_middlebury_calib', 'valid_disparity']
 
 # Tolerances for "the pair is rectified": equal fy (relative) and equal cy (pixels).
 _FY_RTOL = 1e-6
 _CY_ATOL = 1e-3
+
+
+def valid_disparity(disparity: np.ndarray, offset: float = 0.0, *,
+                    adjusted: np.ndarray | None = None) -> np.ndarray:
+    """Where a raw disparity d (px) is usable, the one rule of the package: d finite, d > 0 (a
+    match) and d - offset > 0 (in front of the cameras; offset = cx_l - cx_r).
+
+    adjusted: d - offset (float32) when the caller has it already, which saves a pass.
+    """
+    d = np.asarray(disparity)
+    with np.errstate(invalid='ignore', over='ignore'):
+        if adjusted is None:
+            adjusted = d.astype(np.float32) - np.float32(offset)
+        valid = d > 0  # False for NaN
+        valid &= adjusted > 0
+        valid &= adjusted < np.inf  # d = +inf
+    return valid
 
 
 def _matrix(info: Any, field: str, shape: tuple[int, int], side: str) -> np.ndarray:
@@ -191,7 +208,7 @@ class StereoGeometry:
         """
         disp = self._check_disparity(disparity)
         adjusted = disp.astype(np.float32) - np.float32(self.disparity_offset)
-        valid = np.isfinite(disp) & (disp > 0) & (adjusted > 0)
+        valid = valid_disparity(disp, adjusted=adjusted)
         depth = np.full(disp.shape, np.nan, dtype=np.float32)
         np.divide(np.float32(self.fx * self.baseline), adjusted, out=depth, where=valid)
         return depth

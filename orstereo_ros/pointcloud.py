@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from orstereo_ros.errors import InputError
-from orstereo_ros.geometry import StereoGeometry
+from orstereo_ros.geometry import StereoGeometry, valid_disparity
 
 __all__ = ['Cloud', 'cloud_arrays', 'cloud_layout', 'pack_rgb', 'unpack_rgb']
 
@@ -141,14 +141,11 @@ def cloud_arrays(disparity: np.ndarray, geometry: StereoGeometry, *,
     with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
         adjusted = d.astype(np.float32)  # a copy, modified in place below
         adjusted -= np.float32(geometry.disparity_offset)
-        valid = d > 0  # False for NaN
-        valid &= adjusted > 0
+        valid = valid_disparity(d, adjusted=adjusted)
         fb = geometry.fx * geometry.baseline
         if math.isfinite(max_depth):
             # Z <= max  <=>  adjusted >= fB / max (and Z >= min <=> adjusted <= fB / min)
             valid &= adjusted >= np.float32(fb / max_depth)
-        else:
-            valid &= adjusted < np.inf
         if min_depth > 0:
             valid &= adjusted <= np.float32(fb / min_depth)
         if mask is not None:

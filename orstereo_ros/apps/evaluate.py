@@ -24,10 +24,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import re
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -37,6 +35,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from orstereo_ros.benchmarks.memory import PeakMemory
 from orstereo_ros.engine import StereoBackend, create_backend
 from orstereo_ros.engine.config import ENGINE_SETTINGS
 from orstereo_ros.errors import ConfigError, InputError, OrstereoError
@@ -86,55 +85,6 @@ def sgbm_range(sample: StereoSample, default: int = 256) -> int:
         return default
     top = float(np.nanmax(sample.disparity)) * 1.1
     return max(16, int(math.ceil(top / 16.0)) * 16)
-
-
-def _rss_bytes() -> int:
-    try:
-        with open('/proc/self/statm') as f:
-            return int(f.read().split()[1]) * os.sysconf('SC_PAGE_SIZE')
-    except (OSError, ValueError, IndexError):
-        import resource
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-
-
-class PeakMemory:
-    """Context manager: peak memory (MB) used during the block, CUDA or host RSS."""
-
-    def __init__(self, cuda: bool = False, interval_s: float = 0.002) -> None:
-        self.cuda, self.interval_s = cuda, interval_s
-        self.peak_mb = self.peak_rss_mb = float('nan')
-
-    def __enter__(self) -> PeakMemory:
-        if self.cuda:
-            import torch
-            torch.cuda.synchronize()
-            torch.cuda.reset_peak_memory_stats()
-            self._base = torch.cuda.memory_allocated()
-            return self
-        self._base = _rss_bytes()
-        self._peak = self._base
-        self._stop = threading.Event()
-
-        def poll() -> None:
-            while not self._stop.is_set():
-                self._peak = max(self._peak, _rss_bytes())
-                self._stop.wait(self.interval_s)
-
-        self._thread = threading.Thread(target=poll, daemon=True)
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.cuda:
-            import torch
-            torch.cuda.synchronize()
-            self.peak_mb = torch.cuda.max_memory_allocated() / 2**20
-            return
-        self._stop.set()
-        self._thread.join()
-        self._peak = max(self._peak, _rss_bytes())
-        self.peak_mb = (self._peak - self._base) / 2**20
-        self.peak_rss_mb = self._peak / 2**20
 
 
 class BackendPool:
@@ -309,11 +259,10 @@ def engine_settings(args: argparse.Namespace) -> tuple[list[str], dict[str, Any]
     return args.backend or [values['backend']], P.engine_config(values).settings()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI entry point; prints the Markdown table, returns the exit status."""
-    args = build_parser().parse_args(argv)
+def run_cli(args: argparse.Namespace, backends: list[str], options: dict[str, Any]) -> int:
+    """Evaluate for a parsed command line (backends and settings: engine_settings); prints
+    the Markdown table, returns the exit status."""
     try:
-        backends, options = engine_settings(args)
         report = run(args.paths, backends, args.scale, options, args.out,
                      args.include_no_gt, progress=not args.no_progress)
     except OrstereoError as err:
@@ -324,7 +273,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_json_safe(report), indent=2))
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from orstereo_ros.apps.sample import load_ground_truth
 from orstereo_ros.bag.reader import BagReader
-from orstereo_ros.bag.sample import load_ground_truth
 from orstereo_ros.errors import BagError
 
-__all__ = ['BagAccuracy', 'evaluate_output_bag']
+__all__ = ['BagAccuracy', 'disparity_offset', 'evaluate_output_bag', 'read_disparities']
+
+DISPARITY_TYPE = 'stereo_msgs/msg/DisparityImage'
 
 
 @dataclass
@@ -38,50 +42,63 @@ class BagAccuracy:
                 f'over {self.frames_with_gt} frames with GT')
 
 
+def disparity_offset(sample_bag: str | os.PathLike[str]) -> float:
+    """cx_l - cx_r of a sample bag's first camera_info pair (0.0 without one)."""
+    from orstereo_ros.geometry import StereoGeometry
+
+    with BagReader(sample_bag) as src:
+        infos = [n for n, t in src.topics.items() if t.type == 'sensor_msgs/msg/CameraInfo']
+        left = next((n for n in infos if 'left' in n), None)
+        right = next((n for n in infos if 'right' in n), None)
+        if not (left and right):
+            return 0.0
+        return StereoGeometry.from_camera_info(next(src.messages(left)).msg,
+                                               next(src.messages(right)).msg).disparity_offset
+
+
+def read_disparities(reader: BagReader, offset: float, topic: str | None = None
+                     ) -> Iterator[tuple[int, np.ndarray, Any]]:
+    """(header stamp ns, raw disparity px with NaN where invalid, message) of every
+    DisparityImage on `topic` (default: the bag's only DisparityImage topic).
+
+    Raises:
+        BagError: no DisparityImage topic, or several and `topic` not given.
+    """
+    from orstereo_ros.ros.messages import disparity_from_message
+    from orstereo_ros.stamps import stamp_ns
+
+    if topic is None:
+        candidates = [n for n, t in reader.topics.items() if t.type == DISPARITY_TYPE]
+        if len(candidates) != 1:
+            raise BagError(f'{reader.path}: expected one DisparityImage topic, found '
+                           f'{candidates}; name it')
+        topic = candidates[0]
+    for item in reader.messages(topic):
+        yield stamp_ns(item.msg), disparity_from_message(item.msg, offset), item.msg
+
+
 def evaluate_output_bag(output_bag: str | os.PathLike[str], sample_bag: str | os.PathLike[str],
                         *, topic: str | None = None, previews: str | os.PathLike[str] | None = None
                         ) -> BagAccuracy:
     """Compare every DisparityImage of `output_bag` with the GT beside `sample_bag`.
 
-    Frames are matched by header stamp. DisparityImage values are offset-adjusted
-    (d - (cx_l - cx_r)); the offset is recovered from the sample bag's camera_info.
-    previews: folder for colourised disparity PNGs (frame_<i>.png), created if needed.
+    Frames are matched by header stamp; the disparity offset comes from the sample bag's
+    camera_info. previews: folder for colourised disparity PNGs (frame_<i>.png).
 
     Raises:
         BagError: no DisparityImage topic, or several and `topic` not given.
     """
-    from orstereo_ros.geometry import StereoGeometry
     from orstereo_ros.metrics import disparity_metrics
-    from orstereo_ros.ros.messages import disparity_image_to_numpy
 
     gt = load_ground_truth(sample_bag)
-    offset = 0.0
-    with BagReader(sample_bag) as src:
-        infos = [n for n, t in src.topics.items() if t.type == 'sensor_msgs/msg/CameraInfo']
-        left = next((n for n in infos if 'left' in n), None)
-        right = next((n for n in infos if 'right' in n), None)
-        if left and right:
-            geometry = StereoGeometry.from_camera_info(next(src.messages(left)).msg,
-                                                       next(src.messages(right)).msg)
-            offset = geometry.disparity_offset
+    offset = disparity_offset(sample_bag)
     result = BagAccuracy()
     out_dir = Path(previews) if previews is not None else None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     with BagReader(output_bag) as reader:
-        candidates = [n for n, t in reader.topics.items()
-                      if t.type == 'stereo_msgs/msg/DisparityImage']
-        if topic is None:
-            if len(candidates) != 1:
-                raise BagError(f'{output_bag}: expected one DisparityImage topic, found '
-                               f'{candidates}; name it')
-            topic = candidates[0]
-        for i, item in enumerate(reader.messages(topic)):
-            stored = disparity_image_to_numpy(item.msg)
-            valid_pred = stored > item.msg.min_disparity - 1e-6
-            disp = np.where(valid_pred, stored + np.float32(offset), np.nan).astype(np.float32)
+        for i, (stamp, disp, _) in enumerate(read_disparities(reader, offset, topic)):
             result.frames += 1
-            stamp = int(item.msg.header.stamp.sec) * 1_000_000_000 + item.msg.header.stamp.nanosec
             if out_dir is not None:
                 from orstereo_ros.visualize import colorize_disparity, write_png
 

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from orstereo_ros.bag.process import (
+from orstereo_ros.apps.process import (
     FAILURES_KEY,
     FRAMES_KEY,
     INPUT_KEY,
@@ -119,8 +119,8 @@ def result_of(summary: ProcessSummary, epe: float | None = None) -> BagResult:
 def evaluate_epe(output: Path, input_bag: Path) -> float | None:
     """Mean non-occluded EPE (px) of `output` against the GT beside `input_bag`; None without
     GT."""
-    from orstereo_ros.bag.evaluate import evaluate_output_bag
-    from orstereo_ros.bag.sample import load_ground_truth
+    from orstereo_ros.apps.evaluate_bag import evaluate_output_bag
+    from orstereo_ros.apps.sample import load_ground_truth
 
     if load_ground_truth(input_bag) is None:
         return None

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from orstereo_ros.bag.sample import SampleSpec, real_frames, synthetic_frames, write_sample_bag
+from orstereo_ros.apps.sample import SampleSpec, real_frames, synthetic_frames, write_sample_bag
 from orstereo_ros.errors import OrstereoError
 
 
@@ -49,9 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
-    args = build_parser().parse_args(argv)
+def run_cli(args: argparse.Namespace) -> int:
+    """Write the sample bag of a parsed command line; returns the exit status."""
     if args.frames < 1 or args.rate <= 0 or not 0 < args.scale <= 1:
         print('make_sample_bag: --frames >= 1, --rate > 0 and 0 < --scale <= 1 required',
               file=sys.stderr)
@@ -72,7 +71,3 @@ def main(argv: list[str] | None = None) -> int:
     print(f'{args.output}: {count} stereo frames on {spec.topic("left", spec.image_leaf)} '
           f'and {spec.topic("right", spec.image_leaf)}{where}')
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -21,9 +21,10 @@ from orstereo_ros.bag.reader import BagMessage, BagReader, TopicInfo, read_custo
 from orstereo_ros.bag.signals import signals_held
 from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter, Compression
 from orstereo_ros.errors import BagError, OrstereoError
+from orstereo_ros.stamps import stamp_ns
 
 __all__ = [
-    'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'OUTPUT_TOPICS', 'STATUS_KEY',
+    'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'STATUS_KEY',
     'OutputState', 'ProcessOptions', 'ProcessSummary', 'StereoTopics', 'copy_topic',
     'find_stereo_topics', 'is_output_bag', 'make_backend', 'output_state', 'process_bag',
     'remove_output',
@@ -35,10 +36,6 @@ COMPRESSED_SUFFIX = '/compressed'  # image_transport: <image topic>/compressed
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 # Preferred left image names, best first (stereo_image_proc subscribes to image_rect).
 _IMAGE_NAMES = ('image_rect', 'image_rect_color', 'image_rect_mono', 'image_raw', 'image')
-# What the live node publishes by default, by its topic names (ros/frame.py OUTPUTS);
-# depth/image_rect + depth/camera_info are a REP 118 pair.
-OUTPUT_TOPICS = ('disparity', 'occlusion', 'confidence', 'points2', 'depth/image_rect',
-                 'depth/camera_info')
 # The synchronizer offline: a bag's left and right images may be logged far apart.
 QUEUE_SIZE = 100
 # Every output bag carries these rosbag2 custom_data keys (metadata.yaml, and the MCAP 'rosbag2'
@@ -356,7 +353,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
 
     The output holds the copied inputs (options.inputs) plus the outputs the live node
     publishes for the same frames, under the same names and built by the same code
-    (ros/frame.py): `<ns>/disparity` (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8
+    (ros/frame.py, OUTPUTS): `<ns>/disparity` (stereo_msgs/DisparityImage), `<ns>/occlusion` (mono8
     mask, 255 = occluded), `<ns>/confidence` (32FC1), `<ns>/points2` (PointCloud2) and
     `<ns>/depth/image_rect` (32FC1 m, NaN invalid) with `<ns>/depth/camera_info`
     (options.depth), each with the left image's stamp and the left optical frame. Frames are
@@ -492,8 +489,6 @@ class _BagRun:
 
     def feed(self, reader: BagReader, item: BagMessage) -> None:
         """One raw message of a stereo topic; processes the frames it completes."""
-        from orstereo_ros.ros.sync import stamp_ns
-
         try:
             msg = reader.decode(item)
         except BagError as err:

@@ -35,14 +35,16 @@ far and marked 'orstereo_ros.status: interrupted'; further signals are ignored m
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
 import traceback
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from orstereo_ros.bag.fleet import (
+from orstereo_ros.apps.fleet import (
     BagJob,
     BagResult,
     FleetOptions,
@@ -51,8 +53,7 @@ from orstereo_ros.bag.fleet import (
     summary_table,
     write_summary,
 )
-from orstereo_ros.bag.metadata import METADATA_FILE
-from orstereo_ros.bag.process import (
+from orstereo_ros.apps.process import (
     FAILURES_KEY,
     FRAMES_KEY,
     OUTPUT_KEY,
@@ -66,9 +67,10 @@ from orstereo_ros.bag.process import (
     process_bag,
     remove_output,
 )
+from orstereo_ros.bag.metadata import METADATA_FILE
 from orstereo_ros.bag.reader import read_custom_data, split_bag_files
 from orstereo_ros.bag.writer import is_temporary
-from orstereo_ros.errors import ConfigError, OrstereoError
+from orstereo_ros.errors import OrstereoError
 from orstereo_ros.ros import params
 
 
@@ -169,11 +171,14 @@ def _output_for(bag: Path, output: str | None, several: bool) -> Path:
     return Path(output) / f'{name}_depth' if several else Path(output)
 
 
-def _install_signal_handlers() -> None:
+@contextlib.contextmanager
+def _signals_unwind() -> Iterator[None]:
     """SIGINT/SIGTERM: the first raises KeyboardInterrupt, so that the current bag is closed
     with what was written (BagWriter holds signals while it writes and closes); later ones are
     ignored (SIG_IGN, which also holds through the interpreter's shutdown), so nothing can cut
-    the closing short or change the exit status."""
+    the closing short or change the exit status. If no signal came, the default handlers are
+    back when the block ends: a signal after the work is done ends the process quietly, not
+    with a KeyboardInterrupt raised inside the interpreter's exit."""
 
     def first(signum: int, frame: Any) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -182,6 +187,12 @@ def _install_signal_handlers() -> None:
 
     signal.signal(signal.SIGINT, first)
     signal.signal(signal.SIGTERM, first)
+    try:
+        yield
+    finally:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(signum) is first:
+                signal.signal(signum, signal.SIG_DFL)
 
 
 def _interrupted_message(out: Path) -> str:
@@ -237,18 +248,18 @@ def options_from_args(args: argparse.Namespace) -> ProcessOptions:
         progress=not args.no_progress)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
-    args = build_parser().parse_args(argv)
-    try:
-        options = options_from_args(args)
-    except ConfigError as err:
-        print(f'process_bag: {err}', file=sys.stderr)
-        return 2
+def run_cli(args: argparse.Namespace, options: ProcessOptions) -> int:
+    """Process the bags of a parsed command line (options: options_from_args); returns the
+    exit status."""
     topics = {'left_image': args.left_image, 'right_image': args.right_image,
               'left_info': args.left_info, 'right_info': args.right_info}
     # SIGTERM unwinds like Ctrl-C, so that output bags are finished, not left without summary.
-    _install_signal_handlers()
+    with _signals_unwind():
+        return _run_cli(args, options, topics)
+
+
+def _run_cli(args: argparse.Namespace, options: ProcessOptions, topics: dict[str, str | None]
+             ) -> int:
     try:
         bags, skipped = expand_inputs(args.inputs)
     except OrstereoError as err:
@@ -369,9 +380,6 @@ def _epe_if_wanted(args: argparse.Namespace, summary: ProcessSummary) -> float |
     """EPE against the bag's GT, only for the --summary JSON (it reads the output again)."""
     if args.summary is None or not summary.frames:
         return None
-    from orstereo_ros.bag.fleet import evaluate_epe
+    from orstereo_ros.apps.fleet import evaluate_epe
 
     return evaluate_epe(summary.output, summary.input)
-
-if __name__ == '__main__':
-    sys.exit(main())

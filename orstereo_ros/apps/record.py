@@ -11,14 +11,10 @@ import argparse
 import sys
 import time
 
-from orstereo_ros.bag.recorder import Recorder
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import OrstereoError
-from orstereo_ros.ros.signals import (
-    init_rclpy_without_signal_handlers,
-    split_ros_args,
-    stop_event_on_signals,
-)
+from orstereo_ros.ros.recorder import Recorder
+from orstereo_ros.ros.signals import init_rclpy_without_signal_handlers, stop_event_on_signals
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,10 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status (Ctrl-C / SIGTERM finish the bag cleanly)."""
-    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(own)
+def run_cli(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Record for a parsed command line (`ros_args` go to rcl); returns the exit status
+    (Ctrl-C / SIGTERM finish the bag cleanly)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -75,7 +70,3 @@ def main(argv: list[str] | None = None) -> int:
     counts = ', '.join(f'{t} {n}' for t, n in recorder.stats.per_topic.items())
     print(f'record: {args.output}: {recorder.stats.messages} messages ({counts})')
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

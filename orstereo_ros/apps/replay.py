@@ -12,14 +12,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from orstereo_ros.bag.player import PlayOptions, play
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.errors import OrstereoError
-from orstereo_ros.ros.signals import (
-    init_rclpy_without_signal_handlers,
-    split_ros_args,
-    stop_event_on_signals,
-)
+from orstereo_ros.ros.player import PlayOptions, play
+from orstereo_ros.ros.signals import init_rclpy_without_signal_handlers, stop_event_on_signals
 
 
 def _remap(text: str) -> tuple[str, str]:
@@ -52,10 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
-    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(own)
+def run_cli(args: argparse.Namespace, ros_args: list[str]) -> int:
+    """Replay for a parsed command line (`ros_args` go to rcl); returns the exit status."""
     import rclpy
     from rclpy.node import Node
 
@@ -90,7 +84,3 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
     print(f'replay: {args.bag}: {stats.line()}')
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -60,7 +60,8 @@ def resolve_options(p: argparse.ArgumentParser, argv: list[str] | None) -> argpa
     return a
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface (defaults: TrainConfig's and SampleConfig's)."""
     d = TrainConfig()
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument('--run-dir', default=d.run_dir, help='checkpoints and log.csv go here')
@@ -117,7 +118,12 @@ def main(argv: list[str] | None = None) -> None:
                    help='train on samples pre-rendered by python -m orstereo_ros.training.cache '
                         '(same recipe), read with no loader process')
     p.add_argument('--seed', type=int, default=d.seed)
-    a = resolve_options(p, argv)
+    return p
+
+
+def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    """Train with the options of resolve_options(p, argv); SIGINT/SIGTERM stop the run with
+    its checkpoint saved. Bad settings or checkpoints exit through p.error."""
     try:
         cfg = TrainConfig(run_dir=a.run_dir, profile=a.profile, minutes=a.minutes,
                           batch_size=a.batch_size, iters=a.iters, lr=a.lr, max_steps=a.max_steps,
@@ -151,7 +157,3 @@ def main(argv: list[str] | None = None) -> None:
         trainer.run()
     except KeyboardInterrupt:
         print('stopped by signal; checkpoint saved', flush=True)
-
-
-if __name__ == '__main__':
-    main()

@@ -3,7 +3,8 @@
 from orstereo_ros.bag.metadata import BagMetadata, FileInfo, TopicMetadata
 from orstereo_ros.bag.qos import RELIABLE, SENSOR_DATA, QosProfile
 from orstereo_ros.bag.reader import BagMessage, BagReader, TopicInfo, bag_files
-from orstereo_ros.bag.writer import BagWriter, Compression, stamp_ns
+from orstereo_ros.bag.writer import BagWriter, Compression
+from orstereo_ros.stamps import stamp_ns
 
 __all__ = [
     'RELIABLE', 'SENSOR_DATA', 'BagMessage', 'BagMetadata', 'BagReader', 'BagWriter',

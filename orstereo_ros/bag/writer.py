@@ -23,7 +23,8 @@ from orstereo_ros.bag.msgdefs import full_definition_text, normalize_type_name, 
 from orstereo_ros.bag.msgdefs import type_name_of as _type_name_of
 from orstereo_ros.bag.qos import RELIABLE, QosProfile, dump_profiles
 from orstereo_ros.bag.signals import signals_held
-from orstereo_ros.errors import BagError
+from orstereo_ros.errors import BagError, InputError
+from orstereo_ros.stamps import stamp_ns
 
 __all__ = [
     'TEMPORARY_MARK', 'BagWriter', 'Compression', 'is_temporary', 'stamp_ns',
@@ -51,19 +52,6 @@ class Compression(enum.Enum):
 
 _MCAP_COMPRESSION = {Compression.NONE: CompressionType.NONE, Compression.ZSTD: CompressionType.ZSTD,
                      Compression.LZ4: CompressionType.LZ4}
-
-
-def stamp_ns(msg: Any) -> int:
-    """header.stamp of a message in integer ns since the epoch.
-
-    Raises:
-        BagError: the message has no std_msgs/Header.
-    """
-    header = getattr(msg, 'header', None)
-    stamp = getattr(header, 'stamp', None)
-    if stamp is None:
-        raise BagError(f'{type(msg).__name__} has no header.stamp; pass log_time_ns explicitly')
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 @dataclass
@@ -229,7 +217,11 @@ class BagWriter:
                         f'{self._topics[topic].meta.type}, got a {type_name} message')
             raise BagError(msg_text)
         if log_time_ns is None:
-            log_time_ns = stamp_ns(msg)
+            try:
+                log_time_ns = stamp_ns(msg)
+            except InputError:
+                msg_text = f'{type(msg).__name__} has no header.stamp; pass log_time_ns explicitly'
+                raise BagError(msg_text) from None
         data = serialize(msg, type_name)
         self.write_serialized(topic, data, log_time_ns, publish_time_ns)
 

@@ -1,4 +1,4 @@
-"""Speed and memory of the stereo backends: `python -m orstereo_ros.benchmark`.
+"""Speed and memory of the stereo backends: `python -m orstereo_ros.benchmark [backends]`.
 
 Prints a Markdown table of per-stage seconds and peak memory for the ORStereo engine (each
 profile; timing does not depend on the weights, so untrained profiles are timed with random
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from orstereo_ros.benchmarks.memory import PeakMemory
 from orstereo_ros.engine.engine import EngineConfig, StereoEngine, default_weights_path
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.errors import ConfigError
@@ -35,53 +35,19 @@ from orstereo_ros.synth.render import render_pair
 SIZES = {'540p': (540, 960), '1080p': (1080, 1920), '4k': (2160, 3840)}
 
 
-def _rss_bytes() -> int:
-    with open('/proc/self/statm') as f:
-        return int(f.read().split()[1]) * 4096
-
-
-class PeakRss:
-    """Context manager sampling RSS in a thread; `.peak` is the rise above the start level."""
-
-    def __enter__(self) -> PeakRss:
-        self.start = _rss_bytes()
-        self.max = self.start
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-        return self
-
-    def _run(self) -> None:
-        while not self._stop.wait(0.005):
-            self.max = max(self.max, _rss_bytes())
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.max = max(self.max, _rss_bytes())
-
-    @property
-    def peak(self) -> int:
-        return self.max - self.start
-
-
-def measure(fn: Callable[[], Any], device: str, repeats: int) -> tuple[dict[str, float], int]:
-    """Best-of-`repeats` timings and peak memory in bytes. On CUDA one warm-up call comes
-    first (allocator, kernels); on CPU the first call is measured, so its allocations count."""
+def measure(fn: Callable[[], Any], device: str, repeats: int) -> tuple[dict[str, float], float]:
+    """Best-of-`repeats` timings and peak memory in MB (PeakMemory, RSS sampled every 5 ms).
+    On CUDA one warm-up call comes first (allocator, kernels); on CPU the first call is
+    measured, so its allocations count."""
     if device == 'cuda':
         fn()
         torch.cuda.synchronize()
     best: dict[str, float] | None = None
-    peak = 0
+    peak = 0.0
     for _ in range(repeats):
-        if device == 'cuda':
-            torch.cuda.reset_peak_memory_stats()
+        with PeakMemory(device == 'cuda', interval_s=0.005) as mem:
             res = fn()
-            peak = max(peak, torch.cuda.max_memory_allocated())
-        else:
-            with PeakRss() as mem:
-                res = fn()
-            peak = max(peak, mem.peak)
+        peak = max(peak, mem.peak_mb)
         if best is None or res.timings['total'] < best['total']:
             best = dict(res.timings)
     assert best is not None
@@ -103,7 +69,8 @@ def load_engine(profile: str, device: str, precision: str, cfg: EngineConfig) ->
 
 def build_parser() -> argparse.ArgumentParser:
     """Command-line interface."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmark [backends]',
+                                description=__doc__.splitlines()[0])
     p.add_argument('--sizes', nargs='+', default=list(SIZES), choices=list(SIZES))
     p.add_argument('--profiles', nargs='+', default=list(MODEL_PROFILES),
                    choices=list(MODEL_PROFILES))
@@ -130,11 +97,17 @@ def engine_config(args: argparse.Namespace) -> EngineConfig:
 
 
 def main(argv: list[str] | None = None) -> None:
-    a = build_parser().parse_args(argv)
+    """Parse, check the engine settings (exit on a bad one), print the table."""
+    args = build_parser().parse_args(argv)
     try:
-        cfg = engine_config(a)
+        cfg = engine_config(args)
     except ConfigError as err:
         raise SystemExit(f'benchmark: {err}') from None
+    run_cli(args, cfg)
+
+
+def run_cli(a: argparse.Namespace, cfg: EngineConfig) -> None:
+    """Print the table for a parsed command line (cfg: engine_config(a))."""
     if a.threads:
         torch.set_num_threads(a.threads)
     devices = a.devices or (['cpu', 'cuda'] if torch.cuda.is_available() else ['cpu'])
@@ -156,7 +129,7 @@ def main(argv: list[str] | None = None) -> None:
         t_sgbm, m_sgbm = measure(lambda s=sgbm, q=pair: s.infer(q.left, q.right), 'cpu',
                                  a.repeats)
         print(f'| {w}x{h} | sgbm ({ndisp} disp) | cpu | - | - | - | {t_sgbm["total"]:.3f} | '
-              f'1.00 | {m_sgbm / 2**20:.0f} |', flush=True)
+              f'1.00 | {m_sgbm:.0f} |', flush=True)
         for device in devices:
             if device == 'cpu' and size in a.skip_cpu_orstereo:
                 continue
@@ -169,12 +142,7 @@ def main(argv: list[str] | None = None) -> None:
                     print(f'| {w}x{h} | orstereo-{prof} | {device} | {prec} | '
                           f'{t.get("phase1", 0):.3f} | {t.get("phase2", 0):.3f} | '
                           f'{t["total"]:.3f} | {t["total"] / t_sgbm["total"]:.2f} | '
-                          f'{m / 2**20:.0f} |', flush=True)
+                          f'{m:.0f} |', flush=True)
                     del eng
                     if device == 'cuda':
                         torch.cuda.empty_cache()
-
-
-
-if __name__ == '__main__':
-    main()

@@ -1,6 +1,6 @@
 """Does error fall as confidence rises? EPE and bad-2 per confidence decile on scenes with GT.
 
-    python -m orstereo_ros.benchmarks.confidence ../shared/data --backend orstereo sgbm \
+    python -m orstereo_ros.benchmark confidence ../shared/data --backend orstereo sgbm \
         [--scale 1] [--json out/confidence.json]
 
 Per backend, the GT pixels of every scene (non-occluded ones where the format labels
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from orstereo_ros.apps.evaluate import BackendPool, collect_scenes, scale_sample, sgbm_range
 from orstereo_ros.engine.confidence import confidence_of
 from orstereo_ros.errors import OrstereoError
-from orstereo_ros.evaluate import BackendPool, collect_scenes, scale_sample, sgbm_range
 from orstereo_ros.training.datasets import load_scene
 
 __all__ = ['decile_table', 'markdown', 'run']
@@ -83,7 +83,7 @@ def markdown(report: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmarks.confidence',
+    ap = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmark confidence',
                                  description=__doc__.split('\n')[0])
     ap.add_argument('paths', nargs='+', help='scene folders/files or dataset roots')
     ap.add_argument('--backend', nargs='+', default=['orstereo', 'sgbm'])
@@ -103,7 +103,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2))
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

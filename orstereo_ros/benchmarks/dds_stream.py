@@ -1,5 +1,5 @@
 """A stereo stream through `stereo_node` over DDS on localhost: `python -m
-orstereo_ros.benchmarks.dds_stream`.
+orstereo_ros.benchmark dds_stream`.
 
 For each size and QoS choice, a node process (`python -m orstereo_ros.stereo_node`, sgbm) is
 started, and this process publishes `--frames` rectified pairs at `--rate` Hz to it, as a camera
@@ -20,8 +20,7 @@ import argparse
 import os
 import platform
 import re
-import subprocess
-import sys
+import signal
 import threading
 import time
 from collections.abc import Sequence
@@ -32,10 +31,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[2]
+from orstereo_ros.ros.frame import OUTPUTS
+from orstereo_ros.stamps import stamp_ns
+
 DOMAIN_ID = 93  # demo: 91, its test: 92
 QOS_CHOICES = ('default', 'recommended')
-OUTPUTS = ('disparity', 'depth/image_rect', 'points2')
+LISTENED = ('disparity', 'depth', 'points2')  # keys of ros.frame.OUTPUTS
 IDLE_S = 30.0  # after the last frame: stop waiting once nothing has moved for this long
 
 
@@ -75,16 +76,9 @@ def node_arguments(ns: str, qos: str, max_disparity: int) -> list[str]:
             for topic in ('image_rect', 'camera_info'):
                 args += ['-p', f'qos_overrides.{ns}/{side}/{topic}.subscription.reliability:='
                                f'reliable']
-        for topic in OUTPUTS:
-            args += ['-p', f'qos_overrides.{ns}/{topic}.publisher.depth:=2']
+        for key in LISTENED:
+            args += ['-p', f'qos_overrides.{ns}/{OUTPUTS[key][0]}.publisher.depth:=2']
     return args
-
-
-def _diag_values(array: Any, name: str) -> dict[str, str] | None:
-    for status in array.status:
-        if status.name == name:
-            return {kv.key: kv.value for kv in status.values}
-    return None
 
 
 def run_case(case: Case, ns: str, max_disparity: int, settle_s: float) -> Case:
@@ -94,22 +88,16 @@ def run_case(case: Case, ns: str, max_disparity: int, settle_s: float) -> Case:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
-    from stereo_msgs.msg import DisparityImage
+    from sensor_msgs.msg import CameraInfo, Image
 
+    from orstereo_ros.apps.node_process import ChildProcess, child_env
+    from orstereo_ros.ros.diagnostics import status_name, status_values
     from orstereo_ros.ros.image_codec import numpy_to_image
     from orstereo_ros.ros.messages import camera_info_pair_from_calib
 
-    env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
-    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'orstereo_ros.stereo_node', '--ros-args',
-         *node_arguments(ns, case.qos, max_disparity)], cwd=REPO, env=env,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    log: list[str] = []
-    reader = threading.Thread(target=lambda: log.extend(line.rstrip() for line in proc.stdout),
-                              daemon=True)
-    reader.start()
+    node_proc = ChildProcess('stereo_node', ['orstereo_ros.stereo_node', '--ros-args',
+                                             *node_arguments(ns, case.qos, max_disparity)],
+                             child_env(localhost=False))
     context = Context()
     rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
     executor = SingleThreadedExecutor(context=context)
@@ -129,7 +117,7 @@ def run_case(case: Case, ns: str, max_disparity: int, settle_s: float) -> Case:
 
         def on_output(key: str, msg: Any) -> None:
             now = time.monotonic()
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            stamp = stamp_ns(msg)
             with lock:
                 case.outputs[key] = case.outputs.get(key, 0) + 1
                 if key == 'disparity' and stamp in sent_at:
@@ -137,22 +125,23 @@ def run_case(case: Case, ns: str, max_disparity: int, settle_s: float) -> Case:
 
         listen = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
                             reliability=ReliabilityPolicy.RELIABLE)
-        for key, cls in (('disparity', DisparityImage), ('depth/image_rect', Image),
-                         ('points2', PointCloud2)):
-            node.create_subscription(cls, key, lambda m, k=key: on_output(k, m), listen)
-        name = f'{ns}/stereo_node: stereo'
+        for key in LISTENED:
+            topic, cls = OUTPUTS[key]
+            node.create_subscription(cls, topic, lambda m, k=key: on_output(k, m), listen)
+        name = status_name(f'{ns}/stereo_node')
         diagnostics: list[dict[str, str]] = []
 
         def on_diagnostics(array: Any) -> None:
-            values = _diag_values(array, name)
+            values = status_values(array, name)
             if values is not None:
                 diagnostics.append(values)
 
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-        _wait(lambda: any('stereo_node ready' in line for line in log) or
-              proc.poll() is not None, 120.0, 'stereo_node ready')
-        if proc.poll() is not None:
-            raise RuntimeError('stereo_node exited:\n' + '\n'.join(log))
+        # Ready: its first /diagnostics (published from the moment it processes).
+        _wait(lambda: bool(diagnostics) or node_proc.exit_status is not None, 120.0,
+              'stereo_node ready')
+        if node_proc.exit_status is not None:
+            raise RuntimeError('stereo_node exited:\n' + node_proc.tail(200))
         _wait(lambda: all(p.get_subscription_count() for p in pubs.values()), 30.0,
               'the node subscribed')
         time.sleep(2.0)  # the node's side of discovery
@@ -213,11 +202,7 @@ def run_case(case: Case, ns: str, max_disparity: int, settle_s: float) -> Case:
             case.dropped = int(last['dropped sets'])
             case.engine_s = float(last.get('inference total (ms)', 0.0)) / 1e3
     finally:
-        proc.send_signal(2)
-        try:
-            proc.wait(60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        node_proc.stop(signal.SIGINT, timeout=60.0)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -264,7 +249,7 @@ def format_table(cases: Sequence[Case]) -> str:
              '| disparity / depth / points2 back | latency mean / max (s) | engine (s) |',
              '|---|---|---:|---:|---:|---:|---:|---|---|---:|']
     for c in cases:
-        back = ' / '.join(str(c.outputs.get(k, 0)) for k in OUTPUTS)
+        back = ' / '.join(str(c.outputs.get(k, 0)) for k in LISTENED)
         lat = (f'{np.mean(c.latency_s):.2f} / {max(c.latency_s):.2f}' if c.latency_s
                else '-')
         lines.append(f'| {c.width}x{c.height} | {c.qos} | {c.rate_hz:g} | {c.sent} | '
@@ -279,7 +264,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmark dds_stream',
+                                     description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=__doc__.split('\n', 2)[2])
     parser.add_argument('--sizes', type=_size, nargs='+',
@@ -317,6 +303,3 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(cases))
     return 0
 
-
-if __name__ == '__main__':
-    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """process_bag --ray against the in-process path over a fleet of small rendered bags.
 
-    python -m orstereo_ros.benchmarks.fleet [--bags 8] [--frames 8] [--size 320x240]
+    python -m orstereo_ros.benchmark fleet [--bags 8] [--frames 8] [--size 320x240]
         [--backend sgbm] [--cpus N] [--json out/fleet.json]
 
 One process, one run: the bags are rendered into a temporary folder, processed in-process
@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -37,7 +36,7 @@ def run(bags: int = 8, frames: int = 8, size: str = '320x240', backend: str = 's
         cpus: int | None = None, round_trips: int = 50) -> dict[str, Any]:
     """Time both paths on the same bags; returns the numbers (seconds, frames per second)."""
     from orstereo_ros import make_sample_bag, process_bag
-    from orstereo_ros.bag.fleet import start_local_ray
+    from orstereo_ros.apps.fleet import start_local_ray
 
     args = ['--backend', backend, '--max-disparity', '32', '--no-progress']
     out: dict[str, Any] = {'bags': bags, 'frames_per_bag': frames, 'size': size,
@@ -115,7 +114,7 @@ def markdown(r: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point."""
-    p = argparse.ArgumentParser(prog='benchmarks.fleet', description=__doc__,
+    p = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmark fleet', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--bags', type=int, default=8)
     p.add_argument('--frames', type=int, default=8)
@@ -130,7 +129,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + '\n')
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

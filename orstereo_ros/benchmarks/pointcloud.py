@@ -1,4 +1,4 @@
-"""Point cloud build time at 4K: `python -m orstereo_ros.benchmarks.pointcloud`.
+"""Point cloud build time at 4K: `python -m orstereo_ros.benchmark pointcloud`.
 
 Prints one row per layout (core numpy buffer, and the full PointCloud2 message) with the
 median time over --repeats runs and the ratio to cv2.reprojectImageTo3D (xyz only, with the
@@ -109,7 +109,8 @@ def format_table(rows: list[dict[str, Any]], width: int, height: int, repeats: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmark pointcloud',
+                                     description=__doc__.splitlines()[0])
     parser.add_argument('--width', type=int, default=3840)
     parser.add_argument('--height', type=int, default=2160)
     parser.add_argument('--repeats', type=int, default=5)
@@ -118,7 +119,3 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(args.width, args.height, args.repeats, ros=not args.no_ros)
     print(format_table(rows, args.width, args.height, args.repeats))
     return 0
-
-
-if __name__ == '__main__':
-    raise SystemExit(main())

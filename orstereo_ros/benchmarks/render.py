@@ -1,4 +1,4 @@
-"""Renderer speed: `python -m orstereo_ros.synth.benchmark` prints rendered pairs per second."""
+"""Renderer speed: `python -m orstereo_ros.benchmark render` prints rendered pairs per second."""
 
 from __future__ import annotations
 
@@ -26,7 +26,8 @@ def _size(text: str) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> None:
     """Print crops/s for each size (HxW)."""
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmark render',
+                                 description=__doc__)
     ap.add_argument('--sizes', nargs='+', default=list(DEFAULT_SIZES), help='HxW sizes')
     ap.add_argument('--count', type=int, default=20, help='renders per size (4K: 1/10 of it)')
     ap.add_argument('--max-disparity', type=float, default=256.0)
@@ -40,6 +41,3 @@ def main(argv: list[str] | None = None) -> None:
         rate = measure(h, w, args.max_disparity * max(1.0, min(h, w) / 1080.0), count)
         print(f'{h}x{w}: {rate:.2f} crops/s ({1000.0 / rate:.1f} ms per pair, {count} pairs)')
 
-
-if __name__ == '__main__':
-    main()

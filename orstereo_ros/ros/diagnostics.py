@@ -12,7 +12,8 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
-__all__ = ['NodeReport', 'NodeStats', 'RateMeter', 'make_status', 'stereo_status']
+__all__ = ['NodeReport', 'NodeStats', 'RateMeter', 'make_status', 'status_name', 'status_values',
+           'stereo_status']
 
 TIME_JUMP_DIAGNOSTICS_S = 10.0  # the status is WARN for this long after a time jump
 
@@ -113,6 +114,19 @@ def _fmt(value: Any) -> str:
     if isinstance(value, float):
         return f'{value:.3f}'
     return str(value)
+
+
+def status_name(node: str) -> str:
+    """The name of the status a stereo_node publishes, from its fully qualified name."""
+    return f'{node}: stereo'
+
+
+def status_values(array: Any, name: str) -> dict[str, str] | None:
+    """The key/values of the status called `name` in a DiagnosticArray (None if absent)."""
+    for status in array.status:
+        if status.name == name:
+            return {kv.key: kv.value for kv in status.values}
+    return None
 
 
 def make_status(name: str, hardware_id: str, level: bytes, message: str,

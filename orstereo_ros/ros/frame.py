@@ -1,5 +1,5 @@
 """One stereo frame, from a synchronized set to every output message: the pipeline that the live
-node (ros/node.py) and offline bags (bag/process.py) share, so that both give the same
+node (ros/node.py) and offline bags (apps/process.py) share, so that both give the same
 messages for the same input (docs/NODE.md, Topics).
 
 - decode_frame: the set's images as engine arrays, its geometry and the outputs' header. Bad

@@ -20,7 +20,7 @@ from std_msgs.msg import Header
 from stereo_msgs.msg import DisparityImage
 
 from orstereo_ros.errors import InputError
-from orstereo_ros.geometry import StereoGeometry
+from orstereo_ros.geometry import StereoGeometry, valid_disparity
 from orstereo_ros.pointcloud import cloud_arrays
 from orstereo_ros.ros.image_codec import (
     allocate_bytes,
@@ -31,8 +31,8 @@ from orstereo_ros.ros.image_codec import (
 )
 
 __all__ = ['DELTA_D', 'camera_info_pair_from_calib', 'camera_info_with_header',
-           'disparity_image_to_numpy', 'make_depth_image', 'make_disparity_image',
-           'make_point_cloud', 'valid_window']
+           'disparity_from_message', 'disparity_image_to_numpy', 'make_depth_image',
+           'make_disparity_image', 'make_point_cloud', 'valid_window']
 
 DELTA_D = 1.0 / 16.0  # stereo_image_proc's delta_d (OpenCV's fixed-point step)
 
@@ -79,10 +79,8 @@ def make_disparity_image(disparity: np.ndarray, geometry: StereoGeometry, header
     geometry.check_image_size(*disp.shape)
     if delta_d <= 0:
         raise InputError(f'delta_d: expected > 0, got {delta_d}')
-    offset = np.float32(geometry.disparity_offset)
-    with np.errstate(invalid='ignore'):
-        adjusted = disp.astype(np.float32) - offset
-        ok = np.isfinite(adjusted) & (disp > 0) & (adjusted > 0)
+    adjusted = disp.astype(np.float32) - np.float32(geometry.disparity_offset)
+    ok = valid_disparity(disp, adjusted=adjusted)
     if valid is not None:
         if np.shape(valid) != disp.shape:
             raise InputError(f'valid: expected shape {disp.shape}, got {np.shape(valid)}')
@@ -112,6 +110,16 @@ def disparity_image_to_numpy(msg: Any) -> np.ndarray:
         msg_ = f'image.encoding: expected 32FC1 for a DisparityImage, got {msg.image.encoding!r}'
         raise InputError(msg_)
     return image_to_numpy(msg.image)
+
+
+def disparity_from_message(msg: Any, offset: float = 0.0) -> np.ndarray:
+    """(H, W) float32 raw disparities (px) of a DisparityImage, NaN where invalid: outside
+    its [min_disparity, ...) window, or not a valid_disparity. offset = cx_l - cx_r of the
+    pair's camera_info (the message does not carry it)."""
+    stored = disparity_image_to_numpy(msg)
+    valid = valid_disparity(stored + np.float32(offset), adjusted=stored)
+    valid &= stored > np.float32(msg.min_disparity) - np.float32(1e-6)
+    return np.where(valid, stored + np.float32(offset), np.float32(np.nan)).astype(np.float32)
 
 
 def make_depth_image(depth: np.ndarray, header: Header) -> Image:

@@ -10,10 +10,6 @@ Deprecated aliases (engine.config.ALIASES: rru_iterations) set the settings they
 from __future__ import annotations
 
 import argparse
-import json
-import re
-import sys
-import textwrap
 import warnings
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -39,8 +35,8 @@ if TYPE_CHECKING:
 __all__ = ['ALIASES', 'AUTOSTART', 'DISPARITY_PARAMS', 'ENGINE_PARAMS', 'NODE_SETTINGS',
            'PARAMS', 'SPECS', 'add_arguments', 'add_setting_flags', 'alias_descriptor',
            'changed_values', 'check_change', 'check_values', 'declare_parameters', 'descriptor',
-           'disparity_window', 'engine_changes', 'engine_config', 'markdown_table',
-           'plain_value', 'values_from_args', 'yaml_text']
+           'disparity_window', 'engine_changes', 'engine_config',
+           'plain_value', 'values_from_args']
 
 # The disparity window parameters: one rule (disparity_window) for all three.
 DISPARITY_PARAMS = ('min_disparity', 'max_disparity', 'disparity_range')
@@ -312,71 +308,3 @@ def values_from_args(args: argparse.Namespace, defaults: Mapping[str, Any] | Non
                                       if k in SPECS or k in ALIASES}))
     check_values(values)
     return values
-
-
-# -- config/orstereo.yaml and docs/NODE.md --------------------------------------------------
-
-YAML_HEADER = '''\
-# Default parameters of the orstereo_ros stereo_node, generated from the settings' metadata
-# (engine/config.py, ros/params.py): python -m orstereo_ros.ros.params --yaml
-# `/**` matches the node under any name and namespace. [live] = may be changed at runtime
-# (`ros2 param set`), taking effect at the next frame; [static] = read at start-up.
-# Deprecated: rru_iterations: [n1, n2] sets phase1_iterations and phase2_iterations.
-/**:
-  ros__parameters:
-'''
-YAML_FOOTER = '''\
-    # QoS: subscriptions are SensorDataQoS, publishers reliable depth 1; override per topic:
-    # qos_overrides./stereo/left/image_rect.subscription.reliability: reliable
-'''
-
-
-def _text(value: Any) -> str:
-    """A default as YAML / the docs write it."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, str):
-        return value if re.fullmatch(r'[A-Za-z][\w.-]*', value) else json.dumps(value) \
-            .replace('"', "'")
-    return repr(value)
-
-
-def yaml_text() -> str:
-    """config/orstereo.yaml: every parameter with its default, description and limits."""
-    lines = [YAML_HEADER.rstrip('\n')]
-    for spec in PARAMS:
-        tags = ', '.join(t for t in ('live' if spec.live else 'static',
-                                     spec.limits().replace(', ', ' | ')) if t)
-        lines += textwrap.wrap(f'[{tags}] {spec.description}', 96, initial_indent='    # ',
-                               subsequent_indent='    #   ', break_on_hyphens=False)
-        lines.append(f'    {spec.name}: {_text(spec.default)}')
-    return '\n'.join(lines) + '\n' + YAML_FOOTER
-
-
-def markdown_table() -> str:
-    """docs/NODE.md's parameter table (name, default, range / choices, live, meaning)."""
-    lines = ['| name | default | range / choices | live | meaning |', '|---|---|---|---|---|']
-    for spec in PARAMS:
-        meaning = re.sub(r'(<\w+>[\w/]*)', r'`\1`', spec.description)  # not HTML
-        lines.append(f'| `{spec.name}` | {_text(spec.default)} | {spec.limits()} | '
-                     f'{"yes" if spec.live else "no"} | {meaning} |')
-    for name in ALIASES:
-        lines.append(f'| `{name}` | (unset) | 1 or 2 values in {ITERATIONS[0]}..'
-                     f'{ITERATIONS[1]} | yes | {ALIAS_DESCRIPTION} |')
-    return '\n'.join(lines) + '\n'
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Print config/orstereo.yaml (--yaml) or docs/NODE.md's table (--markdown)."""
-    parser = argparse.ArgumentParser(prog='python -m orstereo_ros.ros.params',
-                                     description=main.__doc__)
-    what = parser.add_mutually_exclusive_group(required=True)
-    what.add_argument('--yaml', action='store_true', help='config/orstereo.yaml')
-    what.add_argument('--markdown', action='store_true', help="docs/NODE.md's table")
-    args = parser.parse_args(argv)
-    sys.stdout.write(yaml_text() if args.yaml else markdown_table())
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

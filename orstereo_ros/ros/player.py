@@ -1,7 +1,9 @@
-"""Publish a bag's messages with their recorded timing (like `ros2 bag play`)."""
+"""Publish a bag's messages with their recorded timing (like `ros2 bag play`), in the calling
+thread (play) or in a thread of its own (PlayerThread)."""
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -12,7 +14,7 @@ from orstereo_ros.bag.qos import playback_profile
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.errors import BagError
 
-__all__ = ['PlayOptions', 'PlayStats', 'play']
+__all__ = ['PlayOptions', 'PlayStats', 'PlayerThread', 'play']
 
 
 @dataclass
@@ -174,3 +176,31 @@ def _wait_for_subscribers(publishers: dict[str, Any], timeout_s: float,
            and any(p.get_subscription_count() == 0 for p in publishers.values())):
         time.sleep(0.05)
     _sleep_until(time.monotonic() + SETTLE_S, should_stop)
+
+
+class PlayerThread:
+    """play() of the bag at `path` from `node`'s publishers, in a daemon thread; `finished` is
+    set when it ends, with `stats` or `error`."""
+
+    def __init__(self, node: Any, path: Any, options: PlayOptions | None = None) -> None:
+        self.finished = threading.Event()
+        self.error: BaseException | None = None
+        self.stats: PlayStats | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(node, path, options),
+                                        name='bag-player', daemon=True)
+        self._thread.start()
+
+    def _run(self, node: Any, path: Any, options: PlayOptions | None) -> None:
+        try:
+            with BagReader(path, on_error='stop') as reader:
+                self.stats = play(node, reader, options, should_stop=self._stop.is_set)
+        except Exception as err:  # noqa: BLE001  (the owner reads it)
+            self.error = err
+        finally:
+            self.finished.set()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop playing and wait up to `timeout` s for the thread."""
+        self._stop.set()
+        self._thread.join(timeout=timeout)

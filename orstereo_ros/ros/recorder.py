@@ -9,7 +9,8 @@ from typing import Any
 
 from orstereo_ros.bag.msgdefs import message_class
 from orstereo_ros.bag.qos import QosProfile
-from orstereo_ros.bag.writer import BagWriter, stamp_ns
+from orstereo_ros.bag.writer import BagWriter
+from orstereo_ros.stamps import stamp_ns
 
 __all__ = ['Recorder', 'RecordStats']
 

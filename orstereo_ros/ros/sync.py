@@ -39,6 +39,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from orstereo_ros.errors import ConfigError, InputError
+from orstereo_ros.stamps import stamp_ns
 
 __all__ = ['IMAGE_STREAMS', 'STREAMS', 'CameraInfoCache', 'StereoSet', 'StereoSynchronizer',
            'TimeJump', 'stamp_ns']
@@ -71,17 +72,6 @@ class TimeJump(NamedTuple):
     def seconds(self) -> float:
         """How far back, in seconds (positive)."""
         return (self.from_ns - self.to_ns) * 1e-9
-
-
-def stamp_ns(header: Any) -> int:
-    """Integer nanoseconds of a Header, a message with a header, or a Time (sec, nanosec)."""
-    obj = getattr(header, 'header', header)
-    stamp = getattr(obj, 'stamp', obj)
-    try:
-        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-    except AttributeError:
-        msg = f'stamp: expected a Header or Time with sec/nanosec, got {type(header).__name__}'
-        raise InputError(msg) from None
 
 
 class CameraInfoCache:

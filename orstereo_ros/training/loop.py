@@ -41,9 +41,9 @@ from orstereo_ros.model.checkpoint import (
 )
 from orstereo_ros.model.config import get_profile
 from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
-from orstereo_ros.training.cache import CachedStream
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
+from orstereo_ros.training.sample_cache import CachedStream
 
 LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'gate', 'epe',
               'grad_norm')

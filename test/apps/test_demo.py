@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 
 from orstereo_ros import demo
+from orstereo_ros.apps.demo_session import RECORDED_TOPICS
 from orstereo_ros.bag.reader import BagReader
 
 ROS_DOMAIN_ID = 92
@@ -35,7 +36,7 @@ def test_demo_replays_the_sample_through_stereo_node_and_records_every_frame(tmp
     with BagReader(out / 'outputs') as reader:
         counts = {name: t.message_count for name, t in reader.topics.items()}
         types = {name: t.type for name, t in reader.topics.items()}
-    assert counts == {t: FRAMES for t in demo.OUTPUTS}
+    assert counts == {t: FRAMES for t in RECORDED_TOPICS}
     assert types == {'/stereo/disparity': 'stereo_msgs/msg/DisparityImage',
                      '/stereo/occlusion': 'sensor_msgs/msg/Image',
                      '/stereo/points2': 'sensor_msgs/msg/PointCloud2',

@@ -6,12 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orstereo_ros.apps.evaluate import scale_sample, sgbm_range
 from orstereo_ros.engine import BACKENDS, StereoResult
 from orstereo_ros.engine.sgbm import SgbmEngine
-from orstereo_ros.evaluate import main, scale_sample, sgbm_range
+from orstereo_ros.evaluate import main
 from orstereo_ros.training.datasets import load_scene
 
-DATA = Path(__file__).resolve().parents[1].parent / 'shared' / 'data'
+DATA = Path(__file__).resolve().parents[2].parent / 'shared' / 'data'
 TEDDY = DATA / 'middlebury2003_quarter' / 'Teddy'
 needs_data = pytest.mark.skipif(not TEDDY.is_dir(), reason=f'no shared data at {DATA}')
 

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from orstereo_ros import make_sample_bag, process_bag
-from orstereo_ros.bag.process import find_stereo_topics
+from orstereo_ros.apps.process import find_stereo_topics
+from orstereo_ros.apps.sample import load_ground_truth
 from orstereo_ros.bag.reader import BagReader
-from orstereo_ros.bag.sample import load_ground_truth
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import BagError
 
-from .conftest import SAMPLES, make_camera_info, make_image
+from ..bag.messages import SAMPLES, make_camera_info, make_image
 
 MOTORCYCLE = SAMPLES.parent / 'middlebury2014_Q_motorcycle'
 

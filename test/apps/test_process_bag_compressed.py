@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from orstereo_ros import make_sample_bag, process_bag
-from orstereo_ros.bag.process import find_stereo_topics
+from orstereo_ros.apps.process import find_stereo_topics
+from orstereo_ros.apps.sample import load_ground_truth
 from orstereo_ros.bag.reader import BagReader
-from orstereo_ros.bag.sample import load_ground_truth
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.ros.image_codec import (
     compressed_to_rgb,
@@ -20,7 +20,7 @@ from orstereo_ros.ros.image_codec import (
 )
 from orstereo_ros.ros.messages import disparity_image_to_numpy
 
-from .conftest import make_camera_info
+from ..bag.messages import make_camera_info
 
 ARGS = ['--synthetic', '--size', '160x120', '--frames', '2', '--max-disparity', '24',
         '--seed', '6']

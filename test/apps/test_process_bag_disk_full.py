@@ -19,7 +19,7 @@ import pytest
 from orstereo_ros import process_bag
 from orstereo_ros.bag.writer import BagWriter
 
-from .independent import stereo_frames
+from ..bag.independent import stereo_frames
 
 
 @pytest.fixture(scope='module')

@@ -11,14 +11,14 @@ import re
 import pytest
 
 from orstereo_ros import make_sample_bag, process_bag
+from orstereo_ros.apps.process import OUTPUT_KEY, QUEUE_SIZE, STATUS_KEY, is_output_bag
 from orstereo_ros.bag.metadata import BagMetadata
-from orstereo_ros.bag.process import OUTPUT_KEY, QUEUE_SIZE, STATUS_KEY, is_output_bag
 from orstereo_ros.bag.reader import MAGIC, BagReader, read_custom_data
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import BagError
 from orstereo_ros.ros.sync import StereoSynchronizer
 
-from .independent import (
+from ..bag.independent import (
     CAMERA_INFO,
     IMAGE,
     LEFT_FRAME,

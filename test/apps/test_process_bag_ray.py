@@ -14,10 +14,11 @@ from pathlib import Path
 import pytest
 
 from orstereo_ros import make_sample_bag, process_bag
-from orstereo_ros.bag.fleet import start_local_ray
-from orstereo_ros.bag.process import OUTPUT_KEY, STATUS_KEY, OutputState, output_state
+from orstereo_ros.apps.fleet import start_local_ray
+from orstereo_ros.apps.process import OUTPUT_KEY, STATUS_KEY, OutputState, output_state
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter
+from orstereo_ros.stamps import stamp_ns
 
 ARGS = ['--backend', 'sgbm', '--max-disparity', '16', '--no-progress']
 
@@ -48,8 +49,7 @@ def _payloads(bag: Path) -> dict[str, list[bytes]]:
 
 def _stamps(bag: Path, topic: str) -> list[int]:
     with BagReader(bag) as reader:
-        return [int(m.msg.header.stamp.sec) * 1_000_000_000 + int(m.msg.header.stamp.nanosec)
-                for m in reader.messages(topic)]
+        return [stamp_ns(m.msg) for m in reader.messages(topic)]
 
 
 def _leftovers(folder: Path) -> list[str]:

@@ -18,12 +18,12 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from orstereo_ros.apps.process import OUTPUT_KEY, STATUS_KEY
 from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata
-from orstereo_ros.bag.process import OUTPUT_KEY, STATUS_KEY
 from orstereo_ros.bag.reader import BagReader, read_custom_data
 from orstereo_ros.bag.writer import BagWriter, is_temporary
 
-from .independent import stereo_frames
+from ..bag.independent import stereo_frames
 
 FRAMES = 60
 

@@ -8,7 +8,6 @@ localhost DDS (ROS_DOMAIN_ID 83), with reliable inputs and outputs and 160x128 i
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
@@ -21,17 +20,15 @@ from orstereo_ros.bag.qos import RELIABLE
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.ros.frame import OUTPUTS
+from orstereo_ros.stamps import stamp_ns
+
+from .tools import dds_env, replay, start_record
 
 ROS_DOMAIN_ID = 83
 NS = '/stereo'
 FRAMES = 6
 MAX_DISP = 32
 OUTPUT_TOPICS = [f'{NS}/{topic}' for topic, _ in OUTPUTS.values()]
-
-
-def _env() -> dict[str, str]:
-    return dict(os.environ, ROS_DOMAIN_ID=str(ROS_DOMAIN_ID),
-                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
 
 
 def _reliable_bag(tmp_path: Path, transport: str) -> Path:
@@ -70,22 +67,17 @@ def _node_args(transport: str) -> list[str]:
 
 def _live(bag: Path, out: Path, transport: str) -> None:
     """Replay `bag` through a stereo_node process and record every output topic to `out`."""
-    env = _env()
+    env = dds_env(ROS_DOMAIN_ID)
     node = subprocess.Popen(_node_args(transport), env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
-    recorder = subprocess.Popen(
-        [sys.executable, '-m', 'orstereo_ros.record', str(out), '--topics', *OUTPUT_TOPICS,
-         '--idle', '4', '--duration', '120'], env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True)
+    recorder = start_record(out, OUTPUT_TOPICS, '--idle', '4', '--duration', '120', env=env)
     try:
         time.sleep(2.0)
         # The delay after the (lazy) node subscribed lets the recorder's subscriptions to every
         # output reach it before the first frame.
-        replay = subprocess.run(
-            [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress',
-             '--wait-for-subscribers', '30', '--delay', '3'], env=env, capture_output=True,
-            text=True, timeout=120)
-        assert replay.returncode == 0, replay.stdout + replay.stderr
+        played = replay(bag, '--wait-for-subscribers', '30', '--delay', '3', env=env,
+                        timeout=120)
+        assert played.returncode == 0, played.stdout + played.stderr
         rec_out, _ = recorder.communicate(timeout=120)
         assert recorder.returncode == 0, rec_out
     finally:
@@ -102,8 +94,7 @@ def _payloads(bag: Path) -> dict[str, dict[int, bytes]]:
     out: dict[str, dict[int, bytes]] = {}
     with BagReader(bag) as reader:
         for m in reader.messages([t for t in OUTPUT_TOPICS if t in reader.topics]):
-            stamp = m.msg.header.stamp.sec * 1_000_000_000 + m.msg.header.stamp.nanosec
-            out.setdefault(m.topic, {})[stamp] = bytes(m.data)
+            out.setdefault(m.topic, {})[stamp_ns(m.msg)] = bytes(m.data)
     return out
 
 

@@ -11,7 +11,7 @@ from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import BagError
 
-from .conftest import make_image
+from .messages import make_image
 
 T0 = 1_700_000_000_000_000_000
 

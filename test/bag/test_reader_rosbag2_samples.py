@@ -8,7 +8,7 @@ from orstereo_ros.bag.msgdefs import full_definition_text
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.errors import BagError
 
-from .conftest import SAMPLES
+from .messages import SAMPLES
 
 pytestmark = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f'{SAMPLES} not present')
 

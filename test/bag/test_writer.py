@@ -17,6 +17,7 @@ from orstereo_ros.bag.qos import SENSOR_DATA, parse_profiles
 from orstereo_ros.bag.reader import BagReader, read_custom_data
 from orstereo_ros.bag.writer import BagWriter, is_temporary
 from orstereo_ros.errors import BagError
+from orstereo_ros.stamps import stamp_ns
 
 
 @pytest.mark.parametrize('compression', ['none', 'zstd', 'lz4'])
@@ -36,8 +37,7 @@ def test_stereo_messages_round_trip_byte_identical(tmp_path, stereo_messages, co
         # bytes, and rclpy decodes them to what it decodes from its own serialisation.
         assert serialize(item.msg, item.type) == serialize(msg, item.type) == item.data
         assert item.msg == deserialize_message(serialize_message(msg), type(msg))
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        assert item.log_time_ns == item.publish_time_ns == stamp
+        assert item.log_time_ns == item.publish_time_ns == stamp_ns(msg)
 
 
 def test_writer_uses_rosbag2_schema_and_channel_conventions(tmp_path, stereo_messages):
@@ -152,7 +152,7 @@ def test_reader_filters_by_topic_and_half_open_time_range(tmp_path, stereo_messa
 
 
 def test_reader_merges_out_of_order_writes_into_log_time_order(tmp_path):
-    from .conftest import make_image
+    from .messages import make_image
 
     out = tmp_path / 'bag.mcap'
     stamps = [5, 1, 4, 2, 3]

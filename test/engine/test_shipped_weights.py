@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orstereo_ros.apps.evaluate import sgbm_range
 from orstereo_ros.engine import create_backend
 from orstereo_ros.engine.engine import StereoEngine, default_weights_path
-from orstereo_ros.evaluate import sgbm_range
 from orstereo_ros.metrics import disparity_metrics
 from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.model.orstereo import count_parameters

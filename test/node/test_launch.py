@@ -1,18 +1,29 @@
-"""launch/orstereo.launch.py: arguments and the node they produce. `launch` / `launch_ros` are
-not installed here, so the file runs against small stand-ins that record what it builds; with a
-ROS install the real classes are used as well."""
+"""launch/*.launch.py, loaded with importlib, against what it launches: its override arguments
+are node parameters (ros/params.py) with the documented choices and values the node accepts,
+its node is a console script of setup.py that resolves to a function, its output remaps are
+ros/frame.py's OUTPUTS, and the files it names are installed by setup.py. `launch` /
+`launch_ros` are not installed here, so the file runs against small stand-ins that record what
+it builds; with a ROS install the real classes are used as well."""
 
 from __future__ import annotations
 
 import ast
+import importlib
 import importlib.util
+import re
 import sys
 import types
 from pathlib import Path
 
 import pytest
 
-LAUNCH_FILE = Path(__file__).resolve().parents[2] / 'launch' / 'orstereo.launch.py'
+from orstereo_ros.ros import params
+from orstereo_ros.ros.frame import OUTPUTS
+
+REPO = Path(__file__).resolve().parents[2]
+LAUNCH_FILES = sorted((REPO / 'launch').glob('*.launch.py'))
+LAUNCH_FILE = REPO / 'launch' / 'orstereo.launch.py'
+SHARE = '/opt/ros/jazzy/share/orstereo_ros'
 
 
 class _Recorder:
@@ -47,11 +58,18 @@ def _stub_modules() -> dict[str, types.ModuleType]:
             'ament_index_python.packages': ament}
 
 
-def _load(name: str = 'orstereo_launch') -> types.ModuleType:
-    spec = importlib.util.spec_from_file_location(name, LAUNCH_FILE)
+def _load(path: Path = LAUNCH_FILE, name: str = 'orstereo_launch') -> types.ModuleType:
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _setup_literal(name: str):
+    """A module-level literal of setup.py (its `executables`, say)."""
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    return next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
+                and getattr(n.targets[0], 'id', '') == name)
 
 
 @pytest.fixture
@@ -59,42 +77,87 @@ def stubbed(monkeypatch):
     for name, module in _stub_modules().items():
         monkeypatch.setitem(sys.modules, name, module)
     module = _load()
-    description = module.generate_launch_description()
-    entities = description.args[0]
-    declared = {e.args[0]: e.kwargs['default_value'] for e in entities
+    entities = module.generate_launch_description().args[0]
+    declared = {e.args[0]: e.kwargs for e in entities
                 if type(e).__name__ == 'DeclareLaunchArgument'}
     opaque = next(e for e in entities if type(e).__name__ == 'OpaqueFunction')
 
-    def node_for(**overrides: str):
-        context = types.SimpleNamespace(launch_configurations={**declared, **overrides})
-        (node,) = opaque.kwargs['function'](context)
-        return node.kwargs
-    return declared, node_for
+    def nodes_for(**overrides: str) -> list[dict]:
+        defaults = {name: kw['default_value'] for name, kw in declared.items()}
+        context = types.SimpleNamespace(launch_configurations={**defaults, **overrides})
+        return [node.kwargs for node in opaque.kwargs['function'](context)]
+
+    return module, declared, nodes_for
 
 
-def test_launch_file_parses_and_defines_generate_launch_description():
-    tree = ast.parse(LAUNCH_FILE.read_text())
-    names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
-    assert {'generate_launch_description', 'launch_setup'} <= names
+def test_every_launch_file_is_installed_by_setup_py():
+    assert LAUNCH_FILES == [LAUNCH_FILE]
+    data_files = (REPO / 'setup.py').read_text()
+    assert "_files('launch/*.launch.py')" in data_files
+    assert "_files('config/*.yaml')" in data_files and "_files('rviz/*.rviz')" in data_files
 
 
-def test_launch_arguments_are_stereo_image_proc_style_with_shipped_defaults(stubbed):
-    declared, _ = stubbed
-    assert declared['namespace'] == '' and declared['left_namespace'] == 'left'
-    assert declared['right_namespace'] == 'right'
-    assert declared['params_file'] == '/opt/ros/jazzy/share/orstereo_ros/config/orstereo.yaml'
-    assert {'backend', 'weights', 'device', 'approximate_sync', 'always_process',
-            'use_sim_time', 'disparity_topic', 'points2_topic', 'depth_image_rect_topic',
-            'depth_camera_info_topic', 'image_transport'} \
-        <= set(declared)
+def test_override_arguments_are_node_parameters_with_their_choices(stubbed):
+    module, declared, _ = stubbed
+    for name in module.OVERRIDES:
+        assert name in params.SPECS, f'{name}: not a stereo_node parameter (ros/params.py)'
+        assert declared[name]['default_value'] == '', name  # '' = keep the params file's
+        spec = params.SPECS[name]
+        described = set(re.findall(r'[\w:]+', declared[name]['description']))
+        assert set(spec.choices) <= described, (name, spec.choices, described)
+
+
+def test_the_node_is_a_console_script_that_resolves_to_a_function(stubbed):
+    _, _, nodes_for = stubbed
+    (node,) = nodes_for()
+    assert node['package'] == 'orstereo_ros' == _setup_literal('package_name')
+    assert node['executable'] in _setup_literal('executables')
+    entry = importlib.import_module(f'orstereo_ros.{node["executable"]}')
+    assert callable(entry.main)
+    assert (node['name'], node['namespace'], node['output']) == ('stereo_node', '', 'screen')
+    assert node['parameters'] == [f'{SHARE}/config/orstereo.yaml', {'use_sim_time': False}]
+    assert (REPO / 'config' / 'orstereo.yaml').is_file()
+    assert node['arguments'] == ['--ros-args', '--log-level', 'info']
+
+
+def test_rviz_starts_only_when_asked_with_the_shipped_config(stubbed):
+    _, declared, nodes_for = stubbed
+    assert declared['rviz_config']['default_value'] == f'{SHARE}/rviz/orstereo.rviz'
+    assert (REPO / 'rviz' / 'orstereo.rviz').is_file()
+    assert len(nodes_for()) == 1
+    stereo, rviz = nodes_for(rviz='true', use_sim_time='true')
+    assert (rviz['package'], rviz['executable']) == ('rviz2', 'rviz2')
+    assert rviz['arguments'] == ['-d', f'{SHARE}/rviz/orstereo.rviz']
+    assert rviz['parameters'] == [{'use_sim_time': True}]
+
+
+def test_override_values_reach_the_node_typed_as_its_parameters_are(stubbed):
+    _, _, nodes_for = stubbed
+    (node,) = nodes_for(backend='sgbm', always_process='true', approximate_sync='false',
+                        image_transport='compressed', params_file='/tmp/p.yaml')
+    path, overrides = node['parameters']
+    assert path == '/tmp/p.yaml'
+    assert overrides == {'backend': 'sgbm', 'always_process': True, 'approximate_sync': False,
+                         'image_transport': 'compressed', 'use_sim_time': False}
+    for name, value in overrides.items():
+        if name != 'use_sim_time':
+            assert params.SPECS[name].check(value) is None, (name, value)
+
+
+def test_one_remap_argument_per_output_of_the_node(stubbed):
+    module, declared, nodes_for = stubbed
+    topics = [topic for topic, _ in OUTPUTS.values()]
+    assert list(module.OUTPUT_TOPICS) == topics
+    for topic in topics:
+        assert declared[f'{topic.replace("/", "_")}_topic']['default_value'] == topic
+    (node,) = nodes_for(points2_topic='cloud', disparity_image_color_topic='/viz/disparity')
+    assert node['remappings'][-2:] == [('points2', 'cloud'),
+                                       ('disparity/image_color', '/viz/disparity')]
 
 
 def test_default_launch_remaps_inputs_into_left_and_right_namespaces(stubbed):
-    _, node_for = stubbed
-    node = node_for()
-    assert (node['package'], node['executable'], node['name']) == \
-        ('orstereo_ros', 'stereo_node', 'stereo_node')
-    assert node['namespace'] == ''
+    _, _, nodes_for = stubbed
+    (node,) = nodes_for()
     assert node['remappings'] == [
         ('left/image_rect', 'left/image_rect'),
         ('left/image_rect/compressed', 'left/image_rect/compressed'),
@@ -104,15 +167,11 @@ def test_default_launch_remaps_inputs_into_left_and_right_namespaces(stubbed):
         ('right/image_rect', 'right/image_rect'),
         ('right/image_rect/compressed', 'right/image_rect/compressed'),
         ('right/camera_info', 'right/camera_info')]
-    assert node['parameters'] == ['/opt/ros/jazzy/share/orstereo_ros/config/orstereo.yaml',
-                                  {'use_sim_time': False}]
 
 
-def test_launch_arguments_move_topics_and_override_parameters(stubbed):
-    _, node_for = stubbed
-    node = node_for(namespace='stereo', left_namespace='/cam/left/', right_namespace='cam_r',
-                    backend='sgbm', always_process='true', points2_topic='cloud',
-                    params_file='/tmp/p.yaml', use_sim_time='true')
+def test_namespace_arguments_move_the_inputs(stubbed):
+    _, _, nodes_for = stubbed
+    (node,) = nodes_for(namespace='stereo', left_namespace='/cam/left/', right_namespace='cam_r')
     assert node['namespace'] == 'stereo'
     assert node['remappings'] == [
         ('left/image_rect', '/cam/left/image_rect'),
@@ -122,10 +181,7 @@ def test_launch_arguments_move_topics_and_override_parameters(stubbed):
         ('left/camera_info', '/cam/left/camera_info'),
         ('right/image_rect', 'cam_r/image_rect'),
         ('right/image_rect/compressed', 'cam_r/image_rect/compressed'),
-        ('right/camera_info', 'cam_r/camera_info'),
-        ('points2', 'cloud')]
-    assert node['parameters'] == ['/tmp/p.yaml', {'backend': 'sgbm', 'always_process': True,
-                                                  'use_sim_time': True}]
+        ('right/camera_info', 'cam_r/camera_info')]
 
 
 def test_launch_file_builds_with_the_real_launch_packages():
@@ -133,7 +189,7 @@ def test_launch_file_builds_with_the_real_launch_packages():
         pytest.skip('launch_ros is not installed (ROS install only)')
     import launch
 
-    module = _load('orstereo_launch_real')
+    module = _load(name='orstereo_launch_real')
     description = module.generate_launch_description()
     context = launch.LaunchContext()
     for entity in description.entities:

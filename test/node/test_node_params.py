@@ -182,7 +182,7 @@ def test_always_process_works_without_subscribers_and_can_be_switched_off(ros, p
 
 def test_subscriptions_are_sensor_data_and_publishers_reliable_depth_one(ros):
     node, peer = ros.start(backend='sgbm', always_process=True)
-    sub = node._subs[0]
+    sub = node.inputs.subscriptions[0]
     assert sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
     assert sub.qos_profile.depth == 5
     pub = node.pubs['disparity'].qos_profile
@@ -196,8 +196,8 @@ def test_qos_overrides_parameters_change_the_subscription_and_publisher_qos(ros)
     node, peer = ros.start(ns=ns, backend='sgbm', always_process=True, **{
         f'qos_overrides.{ns}/left/image_rect.subscription.reliability': 'reliable',
         f'qos_overrides.{ns}/disparity.publisher.depth': 3})
-    left = next(s for s in node._subs if s.topic_name == f'{ns}/left/image_rect')
-    right = next(s for s in node._subs if s.topic_name == f'{ns}/right/image_rect')
+    left = next(s for s in node.inputs.subscriptions if s.topic_name == f'{ns}/left/image_rect')
+    right = next(s for s in node.inputs.subscriptions if s.topic_name == f'{ns}/right/image_rect')
     assert left.qos_profile.reliability == ReliabilityPolicy.RELIABLE
     assert right.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
     assert node.pubs['disparity'].qos_profile.depth == 3

@@ -12,7 +12,7 @@ from pathlib import Path
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from orstereo_ros import make_sample_bag
-from orstereo_ros.bag.sample import T0_NS
+from orstereo_ros.apps.sample import T0_NS
 from test.node.harness import (
     STAMP0,
     fresh_namespace,

@@ -13,9 +13,10 @@ import yaml
 from rclpy.parameter import Parameter
 
 from orstereo_ros import benchmark, evaluate, process_bag
-from orstereo_ros.bag.process import make_backend
+from orstereo_ros.apps.process import make_backend
 from orstereo_ros.engine import EngineConfig
 from orstereo_ros.errors import ConfigError
+from orstereo_ros.ros import param_docs
 from orstereo_ros.ros import params as P
 from orstereo_ros.ros.node import StereoNode
 from test.node.harness import fresh_namespace, output_for, pair_messages, rendered, wait_until
@@ -24,7 +25,7 @@ ROS_DOMAIN_ID = 84
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config' / 'orstereo.yaml'
 NODE_DOC = REPO / 'docs' / 'NODE.md'
-BEGIN, END = '<!-- parameters: python -m orstereo_ros.ros.params --markdown -->', \
+BEGIN, END = '<!-- parameters: python -m orstereo_ros.ros.param_docs --markdown -->', \
     '<!-- end of parameters -->'
 PARAMS_FILE = '''
 /**:
@@ -88,12 +89,12 @@ def _node_from_file(ros, path: Path) -> StereoNode:
 
 
 def test_yaml_and_docs_table_are_made_from_the_settings():
-    assert CONFIG.read_text() == P.yaml_text()
+    assert CONFIG.read_text() == param_docs.yaml_text()
     values = yaml.safe_load(CONFIG.read_text())['/**']['ros__parameters']
     assert values == {spec.name: spec.default for spec in P.PARAMS}
     text = NODE_DOC.read_text()
     assert text[text.index(BEGIN) + len(BEGIN):text.index(END)].strip() == \
-        P.markdown_table().strip()
+        param_docs.markdown_table().strip()
 
 
 def test_running_node_declares_what_the_docs_and_yaml_say(ros):

@@ -141,7 +141,7 @@ def test_without_camera_info_only_the_image_outputs_are_built(pair):
 
 def test_the_frame_module_imports_no_rclpy():
     """process_bag runs it without a node: message types only, no rclpy at all."""
-    code = ('import sys, orstereo_ros.ros.frame, orstereo_ros.bag.process; '
+    code = ('import sys, orstereo_ros.ros.frame, orstereo_ros.apps.process; '
             'print(sorted(m for m in sys.modules if m.startswith("rclpy")))')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=60, check=True, cwd=Path(__file__).resolve().parents[2])

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import pytest
 
 from orstereo_ros.errors import ConfigError, InputError
-from orstereo_ros.ros.sync import STREAMS, StereoSet, StereoSynchronizer, TimeJump, stamp_ns
+from orstereo_ros.ros.sync import STREAMS, StereoSet, StereoSynchronizer, TimeJump
 
 MS = 1_000_000
 
@@ -155,15 +155,6 @@ def test_concurrent_producers_lose_no_set():
         t.join()
     stats = sync.stats
     assert stats['matched'] == 100 and stats['unmatched'] == 0 and stats['queued'] == 0
-
-
-def test_stamp_ns_reads_headers_messages_and_times():
-    time = SimpleNamespace(sec=12, nanosec=345)
-    header = SimpleNamespace(stamp=time)
-    assert stamp_ns(time) == stamp_ns(header) == stamp_ns(SimpleNamespace(header=header)) \
-        == 12_000_000_345
-    with pytest.raises(InputError, match=r'stamp: expected a Header or Time .* got int'):
-        stamp_ns(5)
 
 
 def test_bad_arguments_are_named():

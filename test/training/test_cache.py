@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from orstereo_ros.errors import InputError
-from orstereo_ros.training.cache import CACHE_SEED, CachedStream, write_cache
 from orstereo_ros.training.data import SampleConfig, make_sample
 from orstereo_ros.training.loop import TrainConfig, Trainer
+from orstereo_ros.training.sample_cache import CACHE_SEED, CachedStream, write_cache
 
 CFG = SampleConfig(height=64, width=96, max_disparity=24)
 

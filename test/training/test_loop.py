@@ -101,6 +101,12 @@ def test_train_only_rejects_unknown_modules(tmp_path):
         Trainer(_cfg(tmp_path, 1, train_only=('rru', 'decoder')))
 
 
+
+# A tiny recipe for the command-line tests.
+SMALL_CLI = ['--height', '64', '--width', '96', '--max-disparity', '24', '--batch-size', '1',
+             '--iters', '2', '--workers', '0', '--threads', '1', '--device', 'cpu',
+             '--validate-every', '100']
+
 @pytest.mark.parametrize('bad', [['--train-only', 'decoder'], ['--near-gt-fraction', '0.9'],
                                  ['--photometric', 'harsh'], ['--keep-weight', '-1'],
                                  ['--keep-threshold', '0']])
@@ -118,9 +124,7 @@ def test_train_cli_reports_bad_settings_without_a_traceback(tmp_path, capsys, ba
 def test_train_cli_resumes_with_the_saved_recipe_unless_overridden(tmp_path, capsys):
     from orstereo_ros.train import main
 
-    small = ['--height', '64', '--width', '96', '--max-disparity', '24', '--batch-size', '1',
-             '--iters', '2', '--workers', '0', '--threads', '1', '--device', 'cpu',
-             '--validate-every', '100']
+    small = SMALL_CLI
     main(['--run-dir', str(tmp_path), '--max-steps', '2', '--sgbm-init-fraction', '0.25',
           '--photometric', 'mild', *small])
     main(['--run-dir', str(tmp_path), '--max-steps', '3', '--device', 'cpu', '--workers', '0',
@@ -139,9 +143,7 @@ def test_train_cli_resumes_with_the_saved_recipe_unless_overridden(tmp_path, cap
 def test_train_cli_takes_a_scene_preset_and_model_overrides_and_resumes_with_them(tmp_path):
     from orstereo_ros.train import main
 
-    small = ['--height', '64', '--width', '96', '--max-disparity', '24', '--batch-size', '1',
-             '--iters', '2', '--workers', '0', '--threads', '1', '--device', 'cpu',
-             '--validate-every', '100']
+    small = SMALL_CLI
     main(['--run-dir', str(tmp_path), '--max-steps', '1', '--scene', 'detail',
           '--model-overrides', '{"rru_level": 2, "corr_levels": [2, 3, 4]}', *small])
     main(['--run-dir', str(tmp_path), '--max-steps', '2', '--device', 'cpu', '--workers', '0',

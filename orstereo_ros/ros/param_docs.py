@@ -1,0 +1,79 @@
+"""config/orstereo.yaml and docs/NODE.md's parameter table, generated from the settings'
+metadata (ros.params): `python -m orstereo_ros.ros.param_docs --yaml | --markdown`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import textwrap
+from typing import Any
+
+from orstereo_ros.engine.config import ALIAS_DESCRIPTION, ALIASES, ITERATIONS
+from orstereo_ros.ros.params import PARAMS
+
+YAML_HEADER = '''\
+# Default parameters of the orstereo_ros stereo_node, generated from the settings' metadata
+# (engine/config.py, ros/params.py): python -m orstereo_ros.ros.param_docs --yaml
+# `/**` matches the node under any name and namespace. [live] = may be changed at runtime
+# (`ros2 param set`), taking effect at the next frame; [static] = read at start-up.
+# Deprecated: rru_iterations: [n1, n2] sets phase1_iterations and phase2_iterations.
+/**:
+  ros__parameters:
+'''
+YAML_FOOTER = '''\
+    # QoS: subscriptions are SensorDataQoS, publishers reliable depth 1; override per topic:
+    # qos_overrides./stereo/left/image_rect.subscription.reliability: reliable
+'''
+
+
+def _text(value: Any) -> str:
+    """A default as YAML / the docs write it."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return value if re.fullmatch(r'[A-Za-z][\w.-]*', value) else json.dumps(value) \
+            .replace('"', "'")
+    return repr(value)
+
+
+def yaml_text() -> str:
+    """config/orstereo.yaml: every parameter with its default, description and limits."""
+    lines = [YAML_HEADER.rstrip('\n')]
+    for spec in PARAMS:
+        tags = ', '.join(t for t in ('live' if spec.live else 'static',
+                                     spec.limits().replace(', ', ' | ')) if t)
+        lines += textwrap.wrap(f'[{tags}] {spec.description}', 96, initial_indent='    # ',
+                               subsequent_indent='    #   ', break_on_hyphens=False)
+        lines.append(f'    {spec.name}: {_text(spec.default)}')
+    return '\n'.join(lines) + '\n' + YAML_FOOTER
+
+
+def markdown_table() -> str:
+    """docs/NODE.md's parameter table (name, default, range / choices, live, meaning)."""
+    lines = ['| name | default | range / choices | live | meaning |', '|---|---|---|---|---|']
+    for spec in PARAMS:
+        meaning = re.sub(r'(<\w+>[\w/]*)', r'`\1`', spec.description)  # not HTML
+        lines.append(f'| `{spec.name}` | {_text(spec.default)} | {spec.limits()} | '
+                     f'{"yes" if spec.live else "no"} | {meaning} |')
+    for name in ALIASES:
+        lines.append(f'| `{name}` | (unset) | 1 or 2 values in {ITERATIONS[0]}..'
+                     f'{ITERATIONS[1]} | yes | {ALIAS_DESCRIPTION} |')
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print config/orstereo.yaml (--yaml) or docs/NODE.md's table (--markdown)."""
+    parser = argparse.ArgumentParser(prog='python -m orstereo_ros.ros.param_docs',
+                                     description=main.__doc__)
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument('--yaml', action='store_true', help='config/orstereo.yaml')
+    what.add_argument('--markdown', action='store_true', help="docs/NODE.md's table")
+    args = parser.parse_args(argv)
+    sys.stdout.write(yaml_text() if args.yaml else markdown_table())
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,32 @@
+"""Real `python -m orstereo_ros.replay` and `record` processes for the app tests, with DDS on
+localhost in a domain of the test's own."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def dds_env(domain: int) -> dict[str, str]:
+    """This environment with ROS_DOMAIN_ID `domain`, localhost DDS and unbuffered output."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                PYTHONUNBUFFERED='1')
+
+
+def start_record(out: Path, topics: Sequence[str], *options: str, env: dict[str, str]
+                 ) -> subprocess.Popen[str]:
+    """`python -m orstereo_ros.record OUT --topics ... OPTIONS`, output merged into stdout."""
+    return subprocess.Popen(
+        [sys.executable, '-m', 'orstereo_ros.record', str(out), '--topics', *topics, *options],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def replay(bag: Path, *options: str, env: dict[str, str], timeout: float = 60.0
+           ) -> subprocess.CompletedProcess[str]:
+    """`python -m orstereo_ros.replay BAG --no-progress OPTIONS`, run to its end."""
+    return subprocess.run(
+        [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress', *options],
+        env=env, capture_output=True, text=True, timeout=timeout)
