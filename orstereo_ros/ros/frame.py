@@ -4,8 +4,9 @@ messages for the same input (docs/NODE.md, Topics).
 
 - decode_frame: the set's images as engine arrays, its geometry and the outputs' header. Bad
   input raises a FrameError subclass whose type gives the drop reason (`reason`).
-- run_backend + check_result: the backend on the pair (CUDA out-of-memory retried with a
-  smaller patch_batch), and its output checked; failures raise an EngineFailure subclass.
+- run_backend + check_result: the backend on the pair (the engine retries CUDA out-of-memory
+  with a smaller patch_batch; each halving is reported), and its output checked; failures
+  raise an EngineFailure subclass.
 - build_outputs: the output messages (keys of OUTPUTS) of a checked result.
 - process_frame: the three in a row (what process_bag runs per frame).
 
@@ -26,7 +27,7 @@ from stereo_msgs.msg import DisparityImage
 
 from orstereo_ros.engine.confidence import confidence_of
 from orstereo_ros.engine.result import StereoResult
-from orstereo_ros.errors import InputError, OrstereoError
+from orstereo_ros.errors import InputError, OrstereoError, OutOfMemory
 from orstereo_ros.geometry import StereoGeometry
 from orstereo_ros.ros.image_codec import (
     image_to_rgb,
@@ -43,7 +44,7 @@ from orstereo_ros.ros.messages import (
     make_point_cloud,
 )
 from orstereo_ros.ros.sync import StereoSet
-from orstereo_ros.ros.worker import infer_with_oom_retry, oom_error_types
+from orstereo_ros.ros.worker import infer_reporting_retries
 from orstereo_ros.visualize import colorize_disparity
 
 if TYPE_CHECKING:
@@ -346,8 +347,8 @@ def run_backend(backend: StereoBackend, frame: DecodedFrame,
             else the backend raises.
     """
     try:
-        return infer_with_oom_retry(backend, frame.left, frame.right, on_oom_retry)
-    except oom_error_types() as err:
+        return infer_reporting_retries(backend, frame.left, frame.right, on_oom_retry)
+    except OutOfMemory as err:
         raise EngineOutOfMemoryError(f'CUDA out of memory at patch_batch 1: {err}') from err
     except Exception as err:  # noqa: BLE001  (an engine failure is one counted set)
         raise EngineFailure(f'engine failed: {type(err).__name__}: {err}') from err

@@ -15,13 +15,7 @@ from orstereo_ros.engine.result import Retry, StereoBackend, StereoResult
 from orstereo_ros.errors import OutOfMemory
 from orstereo_ros.ros.sync import StereoSet, StereoSynchronizer
 
-__all__ = ['InferenceWorker', 'free_cuda_cache', 'infer_with_oom_retry', 'oom_error_types']
-
-
-def oom_error_types() -> tuple[type[BaseException], ...]:
-    """What a backend raises when it runs out of device memory at its smallest patch_batch
-    (the engine retries with smaller ones first)."""
-    return (OutOfMemory,)
+__all__ = ['InferenceWorker', 'free_cuda_cache', 'infer_reporting_retries']
 
 
 def free_cuda_cache() -> None:
@@ -31,8 +25,9 @@ def free_cuda_cache() -> None:
         torch.cuda.empty_cache()
 
 
-def infer_with_oom_retry(backend: StereoBackend, left: np.ndarray, right: np.ndarray,
-                         on_retry: Callable[[int, int], None] | None = None) -> StereoResult:
+def infer_reporting_retries(backend: StereoBackend, left: np.ndarray, right: np.ndarray,
+                            on_retry: Callable[[int, int], None] | None = None
+                            ) -> StereoResult:
     """backend.infer. The backend itself retries CUDA out-of-memory with half the patch_batch
     (StereoEngine.infer); `on_retry(old_batch, new_batch)` is told of each halving, also when
     it gave up (OutOfMemory, re-raised)."""
