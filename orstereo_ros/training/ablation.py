@@ -25,6 +25,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from orstereo_ros.synth.render import SCENE_PRESETS
 from orstereo_ros.training.arms import ARMS, BASE_SAMPLE, run_ablation
 
 
@@ -44,10 +45,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--height', type=int, default=BASE_SAMPLE.height, help='crop height')
     p.add_argument('--width', type=int, default=BASE_SAMPLE.width, help='crop width')
     p.add_argument('--max-disparity', type=float, default=BASE_SAMPLE.max_disparity)
+    p.add_argument('--val-scene', default='default', choices=sorted(SCENE_PRESETS),
+                   help='scene preset of the validation pairs (the arms train on their own)')
     a = p.parse_args(argv)
     base = replace(BASE_SAMPLE, height=a.height, width=a.width, max_disparity=a.max_disparity)
     run_ablation(Path(a.out), a.arms, base, a.minutes, a.budget, a.val_count, a.device,
-                 a.batch_size, a.threads, a.workers, a.seed)
+                 a.batch_size, a.threads, a.workers, a.seed, a.val_scene)
 
 
 if __name__ == '__main__':

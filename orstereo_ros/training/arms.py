@@ -118,18 +118,20 @@ def print_table(results: dict[str, dict[str, float]], minutes: float, budget: st
 
 def run_ablation(out: Path, arms: list[str], base: SampleConfig, minutes: float, budget: str,
                  val_count: int, device: str, batch_size: int, threads: int, workers: int,
-                 seed: int) -> dict[str, dict[str, float]]:
-    """Train every arm (resuming), score all on one validation set, write results.json and
-    print the table. Returns the results."""
+                 seed: int, val_scene: str = 'default') -> dict[str, dict[str, float]]:
+    """Train every arm (resuming), score all on one validation set of `val_scene` scenes,
+    write results.json (results_<scene>.json for another scene preset) and print the table.
+    Returns the results."""
     torch_device = torch.device(device)
     for name in arms:
         cfg = arm_config(name, out, base, minutes, budget, device, batch_size, threads,
                          workers, seed)
         train_arm(cfg, minutes, budget)
     val = validation_set(replace(base, sgbm_init_fraction=1.0, sgbm_low_fraction=0.0,
-                                 photometric='mild'), count=val_count)
+                                 photometric='mild', scene=val_scene), count=val_count)
     results = {name: score(out / name / 'last.safetensors', val, torch_device)
                for name in arms}
-    (out / 'results.json').write_text(json.dumps(results, indent=2))
+    name = 'results.json' if val_scene == 'default' else f'results_{val_scene}.json'
+    (out / name).write_text(json.dumps(results, indent=2))
     print_table(results, minutes, budget, device, batch_size, len(val), base)
     return results
