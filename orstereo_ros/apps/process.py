@@ -24,7 +24,7 @@ from orstereo_ros.errors import BagError, OrstereoError
 from orstereo_ros.stamps import stamp_ns
 
 __all__ = [
-    'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'STATUS_KEY',
+    'DAMAGE_KEY', 'FAILURES_KEY', 'FRAMES_KEY', 'INPUT_KEY', 'OUTPUT_KEY', 'STATUS_KEY',
     'OutputState', 'ProcessOptions', 'ProcessSummary', 'StereoTopics', 'copy_topic',
     'find_stereo_topics', 'is_output_bag', 'make_backend', 'output_state', 'process_bag',
     'remove_output',
@@ -41,7 +41,8 @@ QUEUE_SIZE = 100
 # Every output bag carries these rosbag2 custom_data keys (metadata.yaml, and the MCAP 'rosbag2'
 # record of a bare .mcap): OUTPUT_KEY marks it as ours, so that a rerun over a folder skips it.
 OUTPUT_KEY = 'orstereo_ros.output'      # 'process_bag'
-STATUS_KEY = 'orstereo_ros.status'      # 'complete' | 'interrupted' | 'partial'
+STATUS_KEY = 'orstereo_ros.status'  # 'complete' | 'input_damaged' | 'interrupted' | 'partial'
+DAMAGE_KEY = 'orstereo_ros.input_damage'  # with 'input_damaged': the first damage
 INPUT_KEY = 'orstereo_ros.input'        # the input bag's path
 FRAMES_KEY = 'orstereo_ros.frames'      # frames processed
 FAILURES_KEY = 'orstereo_ros.failures'  # failures counted (complete outputs only)
@@ -68,7 +69,7 @@ class OutputState(enum.Enum):
 
     MISSING = 'missing'        # nothing there
     COMPLETE = 'complete'      # ours, status complete, frame count matching its disparity
-    INCOMPLETE = 'incomplete'  # ours, but interrupted, partial, or not matching its marker
+    INCOMPLETE = 'incomplete'  # ours, but interrupted, partial, input_damaged, or not matching
     FOREIGN = 'foreign'        # something process_bag did not write (never removed)
 
 
@@ -419,7 +420,12 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                     if item.topic in stereo[:4]:
                         run.feed(reader, item)
                 run.finish()
-                writer.custom_data[STATUS_KEY] = 'complete'
+                # Everything readable was processed; a damaged input is said so, and is not
+                # 'complete': a rerun (over a repaired or re-copied input) does it again.
+                damage = reader.errors or reader.damage
+                writer.custom_data[STATUS_KEY] = 'input_damaged' if damage else 'complete'
+                if damage:
+                    writer.custom_data[DAMAGE_KEY] = str(damage[0])[:500]
             except KeyboardInterrupt:
                 writer.custom_data[STATUS_KEY] = 'interrupted'
                 raise

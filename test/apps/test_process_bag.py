@@ -6,9 +6,16 @@ import numpy as np
 import pytest
 
 from orstereo_ros import make_sample_bag, process_bag
-from orstereo_ros.apps.process import find_stereo_topics
+from orstereo_ros.apps.process import (
+    DAMAGE_KEY,
+    FRAMES_KEY,
+    STATUS_KEY,
+    OutputState,
+    find_stereo_topics,
+    output_state,
+)
 from orstereo_ros.apps.sample import load_ground_truth
-from orstereo_ros.bag.reader import BagReader
+from orstereo_ros.bag.reader import BagReader, read_custom_data
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import BagError
 
@@ -142,6 +149,11 @@ def test_process_bag_on_a_truncated_bag_processes_what_is_readable_and_fails(
     with BagReader(out) as reader:  # a valid, finished bag
         frames = reader.topics['/stereo/disparity'].message_count
     assert frames == 2
+    # ... that says its input was damaged, so that a rerun does not take it for complete.
+    marker = read_custom_data(out)
+    assert marker[STATUS_KEY] == 'input_damaged' and marker[FRAMES_KEY] == '2'
+    assert 'truncated' in marker[DAMAGE_KEY] and 'byte offset' in marker[DAMAGE_KEY]
+    assert output_state(out) is OutputState.INCOMPLETE
 
 
 def test_process_bag_counts_left_images_without_a_right_partner(tmp_path, capsys):
