@@ -362,8 +362,9 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
     raw or compressed. Its custom_data marks it as ours
     (OUTPUT_KEY) with STATUS_KEY 'complete', or 'interrupted' (Ctrl-C, SIGTERM) / 'partial'
     (an exception) with the frames processed until then; it is a finished, valid bag in every
-    case (see BagWriter), also when the input is damaged part way (everything readable before
-    the damage is processed; the damage is in summary.errors).
+    case (see BagWriter), also when the input is damaged part way: everything readable before
+    the damage is processed, the damage is in summary.errors, and STATUS_KEY is
+    'input_damaged' with the first damage under DAMAGE_KEY.
     A message that cannot be decoded is a counted failure, named in summary.errors, and the
     frames after it are processed.
 
