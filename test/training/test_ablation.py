@@ -32,6 +32,11 @@ def test_two_arms_train_for_the_same_budget_and_are_scored_on_one_set(tmp_path, 
     steps = results['baseline']['steps']
     ablation.main(argv)  # finished arms are scored again, not trained again
     assert json.loads((tmp_path / 'results.json').read_text())['baseline']['steps'] == steps
+    # Scored on another scene preset: a file of its own, other pairs, the same arms.
+    ablation.main([*argv, '--val-scene', 'detail'])
+    detail = json.loads((tmp_path / 'results_detail.json').read_text())
+    assert list(detail) == ['baseline', 'corr_r2'] and detail['baseline']['steps'] == steps
+    assert detail['baseline']['sgbm_epe'] != results['baseline']['sgbm_epe']
 
 
 def test_model_overrides_name_model_config_fields(tmp_path):
