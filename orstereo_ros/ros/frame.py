@@ -340,7 +340,8 @@ class FrameResult:
 
 def run_backend(backend: StereoBackend, frame: DecodedFrame,
                 on_oom_retry: Callable[[int, int], None] | None = None) -> StereoResult:
-    """backend.infer on the frame's pair, CUDA out-of-memory retried (worker.py).
+    """backend.infer on the frame's pair (the engine retries CUDA out-of-memory with a smaller
+    patch_batch; on_oom_retry hears of each halving).
 
     Raises:
         EngineFailure: EngineOutOfMemoryError at patch_batch 1, EngineFailure for anything
