@@ -14,13 +14,16 @@
   <!-- Every third-party import of orstereo_ros/ and launch/ is declared here with its rosdep
        key (ROS packages by name; Python packages with the keys of rosdistro's
        rosdep/python.yaml); test/test_package_dependencies.py checks it.
-       Four imports have no rosdep key we know of and are pip requirements instead
+       Seven imports have no rosdep key we know of and are pip requirements instead
        (README, "In a ROS 2 workspace"):
          safetensors        (import safetensors: model checkpoints)
          mcap               (import mcap: bag reader and writer)
          mcap-ros2-support  (import mcap_ros2: CDR decoding of bag messages)
          ray                (import ray: process_bag on Ray, a fleet of bags as tasks)
-       pip install safetensors mcap mcap-ros2-support ray -->
+         onnxruntime        (import onnxruntime: runtime onnxruntime; onnxruntime-gpu for
+                             CUDA / TensorRT, the JetPack wheel on a Jetson)
+         onnx, onnxscript   (import onnx, onnxscript: python -m orstereo_ros.export only)
+       pip install safetensors mcap mcap-ros2-support ray onnxruntime onnx onnxscript -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

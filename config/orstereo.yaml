@@ -16,6 +16,13 @@
     device: auto
     # [static, fp32 | fp16 | bf16] inference precision on CUDA (CPU always runs fp32)
     precision: fp32
+    # [static, torch | onnxruntime] what runs the network: torch (PyTorch, eager) or onnxruntime
+    #   (the ONNX models of onnx_dir, written by python -m orstereo_ros.export; TensorRT, CUDA
+    #   or CPU provider, the first installed)
+    runtime: torch
+    # [static] folder of the ONNX models for runtime onnxruntime; empty = the ones shipped with
+    #   the weights (orstereo_ros/weights/onnx/)
+    onnx_dir: ''
     # [live, 64..8192 step 32] width of the phase-1 pass (px); narrower inputs run phase 1 only
     phase1_width: 1024
     # [live, 64..4096 step 32] phase-2 patch side (px)
@@ -29,6 +36,13 @@
     # [live, 1..256] phase-2 patches per forward pass (bounds GPU memory; halved on CUDA
     #   out-of-memory, and this parameter follows)
     patch_batch: 4
+    # [live, all | adaptive] phase-2 tiles refined: all, or adaptive (the phase2_fraction of
+    #   them where phase 1 is most confident; the others keep the upsampled phase 1, blended
+    #   with the same tile weights)
+    phase2_tiles: adaptive
+    # [live, 0..1] adaptive phase 2: the fraction of tiles refined (rounded up; 0 = none, 1 =
+    #   all)
+    phase2_fraction: 0.25
     # [live, network | sgbm] phase-1 initial disparity: sgbm (OpenCV SGBM, refined by RRU + NLR)
     #   or network (BDE + BME)
     initializer: sgbm

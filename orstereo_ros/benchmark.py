@@ -22,6 +22,7 @@ BENCHMARKS = {
     'dds_stream': 'a stereo stream through stereo_node over localhost DDS',
     'fleet': 'process_bag --ray against the in-process path over rendered bags',
     'render': 'rendered training pairs per second',
+    'adaptive_tiles': 'which phase-1 evidence predicts the phase-2 tiles that lower the error',
 }
 
 

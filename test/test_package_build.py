@@ -17,7 +17,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 EXECUTABLES = ['stereo_node', 'stereo_lifecycle_node', 'replay', 'process_bag',
-               'make_sample_bag', 'evaluate', 'train', 'benchmark']
+               'make_sample_bag', 'evaluate', 'train', 'benchmark', 'export']
 
 
 def _colcon() -> list[str]:
@@ -95,6 +95,13 @@ def test_shipped_weights_are_installed_once_inside_the_package_where_the_engine_
         text=True, timeout=120, check=True).stdout.strip()
     assert Path(found).parent == site / 'orstereo_ros' / 'weights'
     assert Path(found).is_file() == bool(shipped)
+
+
+def test_shipped_onnx_models_are_installed_where_runtime_onnxruntime_looks(install_prefix):
+    site = next((install_prefix / 'lib').glob('python3*/site-packages'))
+    shipped = sorted(p.name for p in (REPO / 'orstereo_ros' / 'weights' / 'onnx').glob('*.onnx'))
+    installed = sorted(p.name for p in (site / 'orstereo_ros' / 'weights' / 'onnx').glob('*.onnx'))
+    assert installed == shipped == ['phase1.onnx', 'refine.onnx']
 
 
 def _setup_keywords() -> dict[str, object]:

@@ -39,6 +39,9 @@ ROSDEP_KEYS = {
 PIP_ONLY = {
     'mcap': 'mcap',
     'mcap_ros2': 'mcap-ros2-support',
+    'onnx': 'onnx',
+    'onnxruntime': 'onnxruntime',
+    'onnxscript': 'onnxscript',
     'ray': 'ray',
     'safetensors': 'safetensors',
 }

@@ -11,12 +11,14 @@ them (which win), checked as the node checks them; without --backend the file's 
 Inputs are scene folders/files or dataset roots (scenes found by format sniffing, see
 training.datasets). Per scene and backend: EPE and bad-1/2/3 (%) on non-occluded GT pixels
 ('_noc'; all GT pixels where the format has no occlusion GT) and on all GT pixels ('_all'),
-occlusion IoU where GT occlusion exists, seconds per frame, and peak memory. Memory: on CUDA,
-torch.cuda.max_memory_allocated during the call (MB); on CPU, the peak resident set size
-sampled every 2 ms during the call minus the RSS just before it (MB; memory the allocator
-kept from an earlier, larger call is not counted again, so small scenes after big ones can
-read ~0), plus the absolute peak RSS of the process ('peak_rss_mb'). tracemalloc misses
-torch/cv2 allocations, and ru_maxrss is a lifetime high-water mark that cannot go down.
+occlusion IoU where GT occlusion exists, the fraction of phase-2 tiles refined
+('tiles_refined', from StereoResult.phase2_tiles; none without phase 2), seconds per frame,
+and peak memory. Memory: on CUDA, torch.cuda.max_memory_allocated during the call (MB); on
+CPU, the peak resident set size sampled every 2 ms during the call minus the RSS just before
+it (MB; memory the allocator kept from an earlier, larger call is not counted again, so small
+scenes after big ones can read ~0), plus the absolute peak RSS of the process
+('peak_rss_mb'). tracemalloc misses torch/cv2 allocations, and ru_maxrss is a lifetime
+high-water mark that cannot go down.
 """
 
 from __future__ import annotations
@@ -50,7 +52,8 @@ from orstereo_ros.training.datasets import (
 from orstereo_ros.visualize import colorize_disparity, error_map, occlusion_image, write_png
 
 METRIC_KEYS = ('epe_noc', 'bad1_noc', 'bad2_noc', 'bad3_noc', 'epe_all', 'bad1_all', 'bad2_all',
-               'bad3_all', 'occ_iou', 'seconds', 'peak_memory_mb', 'peak_rss_mb')
+               'bad3_all', 'occ_iou', 'seconds', 'peak_memory_mb', 'peak_rss_mb',
+               'tiles_refined')
 # The engine settings with a flag of their own (max_disparity is each scene's GT range).
 FLAG_SETTINGS = tuple(s for s in ENGINE_SETTINGS if s.name != 'max_disparity')
 
@@ -122,6 +125,8 @@ def evaluate_one(backend: StereoBackend, sample: StereoSample, cuda: bool = Fals
     metrics['seconds'] = seconds
     metrics['peak_memory_mb'] = mem.peak_mb
     metrics['peak_rss_mb'] = mem.peak_rss_mb
+    tiles = result.phase2_tiles
+    metrics['tiles_refined'] = tiles[0] / tiles[1] if tiles else float('nan')
     return metrics, result
 
 
@@ -139,16 +144,17 @@ def _fmt(v: float, digits: int = 2) -> str:
 
 def markdown_table(report: dict[str, Any]) -> str:
     """The report as a Markdown table: one row per scene and backend, then the means."""
-    head = ('| scene | backend | EPE noc | bad-2 noc | EPE all | bad-2 all | occ IoU | s | '
-            'peak MB |')
-    lines = [head, '|' + '---|' * 9]
+    head = ('| scene | backend | EPE noc | bad-2 noc | EPE all | bad-2 all | occ IoU | '
+            'tiles refined | s | peak MB |')
+    lines = [head, '|' + '---|' * 10]
     for name, entry in report['backends'].items():
         rows = list(entry['scenes'].items()) + [('**mean**', entry['mean'])]
         for scene, m in rows:
             lines.append(
                 f"| {scene} | {name} | {_fmt(m['epe_noc'])} | {_fmt(m['bad2_noc'])} | "
                 f"{_fmt(m['epe_all'])} | {_fmt(m['bad2_all'])} | {_fmt(m['occ_iou'], 3)} | "
-                f"{_fmt(m['seconds'], 3)} | {_fmt(m['peak_memory_mb'], 0)} |")
+                f"{_fmt(m['tiles_refined'])} | {_fmt(m['seconds'], 3)} | "
+                f"{_fmt(m['peak_memory_mb'], 0)} |")
     return '\n'.join(lines)
 
 

@@ -14,11 +14,13 @@ from orstereo_ros.errors import ConfigError
 from orstereo_ros.settings import Setting, setting, settings_of
 
 __all__ = ['ALIASES', 'ALIAS_DESCRIPTION', 'ENGINE_SETTINGS', 'INITIALIZERS', 'ITERATIONS',
-           'PRECISIONS', 'SIZE_STEP', 'SPECS', 'EngineConfig', 'alias_values', 'expand_aliases',
-           'overlap_problem']
+           'PHASE2_TILES', 'PRECISIONS', 'RUNTIMES', 'SIZE_STEP', 'SPECS', 'EngineConfig',
+           'alias_values', 'expand_aliases', 'overlap_problem']
 
 PRECISIONS = ('fp32', 'fp16', 'bf16')
 INITIALIZERS = ('network', 'sgbm')
+PHASE2_TILES = ('all', 'adaptive')
+RUNTIMES = ('torch', 'onnxruntime')
 SIZE_STEP = 32  # = model.orstereo.SIZE_MULTIPLE (test/engine checks)
 ITERATIONS = (1, 64)
 
@@ -37,6 +39,13 @@ class EngineConfig:
                           pattern=r'auto|cpu|cuda(:\d+)?', live=False)
     precision: str = setting('fp32', 'inference precision on CUDA (CPU always runs fp32)',
                              choices=PRECISIONS, live=False)
+    runtime: str = setting('torch', 'what runs the network: torch (PyTorch, eager) or '
+                           'onnxruntime (the ONNX models of onnx_dir, written by '
+                           'python -m orstereo_ros.export; TensorRT, CUDA or CPU provider, '
+                           'the first installed)', choices=RUNTIMES, live=False)
+    onnx_dir: str = setting('', 'folder of the ONNX models for runtime onnxruntime; empty = '
+                            'the ones shipped with the weights (orstereo_ros/weights/onnx/)',
+                            live=False)
     phase1_width: int = setting(1024, 'width of the phase-1 pass (px); narrower inputs run '
                                 'phase 1 only', low=64, high=8192, step=SIZE_STEP)
     patch_size: int = setting(512, 'phase-2 patch side (px)', low=64, high=4096,
@@ -50,6 +59,12 @@ class EngineConfig:
     patch_batch: int = setting(4, 'phase-2 patches per forward pass (bounds GPU memory; '
                                'halved on CUDA out-of-memory, and this parameter follows)',
                                low=1, high=256)
+    phase2_tiles: str = setting('adaptive', 'phase-2 tiles refined: all, or adaptive (the '
+                                'phase2_fraction of them where phase 1 is most confident; the '
+                                'others keep the upsampled phase 1, blended with the same tile '
+                                'weights)', choices=PHASE2_TILES)
+    phase2_fraction: float = setting(0.25, 'adaptive phase 2: the fraction of tiles refined '
+                                     '(rounded up; 0 = none, 1 = all)', low=0.0, high=1.0)
     initializer: str = setting('sgbm', 'phase-1 initial disparity: sgbm (OpenCV SGBM, refined '
                                'by RRU + NLR) or network (BDE + BME)', choices=INITIALIZERS)
     max_disparity: int = setting(256, 'disparity search range at full resolution (px); sgbm '

@@ -17,21 +17,21 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from orstereo_ros.engine.confidence import ConfidenceScales
+from orstereo_ros.engine.adaptive import confidence_map, select_tiles, tile_scores
 from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.result import Retry, StereoResult, check_pair, to_rgb_float
+from orstereo_ros.engine.runners import DTYPES, NetworkRunner, build_runner
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.engine.tiling import InputPadder, TilePlan
 from orstereo_ros.errors import CheckpointError, ConfigError, OutOfMemory
 from orstereo_ros.model.checkpoint import load_checkpoint
-from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo, ORStereoOutput
+from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
 from orstereo_ros.model.warp import resize_disparity, warp_by_disparity
 
-__all__ = ['EngineConfig', 'StereoEngine', 'default_weights_path']
+__all__ = ['DTYPES', 'EngineConfig', 'StereoEngine', 'default_weights_path']
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / 'weights'
 DEFAULT_WEIGHTS = 'orstereo_small.safetensors'
-DTYPES = {'fp32': torch.float32, 'fp16': torch.float16, 'bf16': torch.bfloat16}
 
 
 def default_weights_path() -> Path:
@@ -60,16 +60,22 @@ class StereoEngine:
         model: the network (moved to the config's device).
         config: the settings (default EngineConfig()); `settings` change it (e.g. device='cpu').
         name: the backend's name (orstereo, orstereo_phase1).
+        weights_path: the file `model` was loaded from (the onnxruntime runtime checks that
+            its ONNX models were exported from it).
     """
 
     def __init__(self, model: ORStereo, config: EngineConfig | None = None,
-                 name: str = 'orstereo', **settings: Any) -> None:
+                 name: str = 'orstereo', weights_path: Path | None = None,
+                 **settings: Any) -> None:
         self.name = name
         self.config = (config or EngineConfig()).replace(**settings)
         self.device = resolve_device(self.config.device)
-        # Reduced precision only on CUDA; on CPU the engine runs fp32.
-        self.precision = self.config.precision if self.device.type == 'cuda' else 'fp32'
         self.model = model.to(self.device).eval()
+        self.runner: NetworkRunner = build_runner(self.model, self.config, self.device,
+                                                  weights_path)
+        # Reduced precision only on CUDA; on CPU the engine runs fp32.
+        self.precision = self.runner.precision
+        self.runtime = f'{self.runner.runtime} ({self.runner.provider})'
         self._sgbm: SgbmBackend | None = None
 
     @classmethod
@@ -82,7 +88,7 @@ class StereoEngine:
         if not path.is_file():
             raise CheckpointError(f'weights file not found: {path}')
         model, _ = load_checkpoint(path)
-        return cls(model, config, name=name)
+        return cls(model, config, name=name, weights_path=path)
 
     def configure(self, **changes: Any) -> None:
         """Change live settings (EngineConfig.reconfigure) for the next frame."""
@@ -120,13 +126,14 @@ class StereoEngine:
         host = to_rgb_float(left), to_rgb_float(right)
         lt, rt = (torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
                   .to(self.device) for x in host)
-        disp, occ, update, timings = self._infer_parts(lt, rt, host)
+        disp, occ, update, timings, tiles = self._infer_parts(lt, rt, host)
         conf = self._confidence(lt, rt, disp, occ, update)
         out_d = disp[0, 0].float().cpu().numpy()
         out_o = occ[0, 0].float().cpu().numpy()
         out_c = conf[0, 0].float().cpu().numpy()
         timings['total'] = time.perf_counter() - t0
-        return StereoResult(disparity=out_d, occlusion=out_o, timings=timings, confidence=out_c)
+        return StereoResult(disparity=out_d, occlusion=out_o, timings=timings, confidence=out_c,
+                            phase2_tiles=tiles)
 
     @torch.inference_mode()
     def _confidence(self, left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor,
@@ -136,40 +143,57 @@ class StereoEngine:
         match falls outside the right image. The residual is the 5x5 mean of
         |left - right warped by the final disparity| (channel mean)."""
         warped, in_view = warp_by_disparity(right, disp)
-        residual = F.avg_pool2d((left - warped).abs().mean(dim=1, keepdim=True), 5, stride=1,
-                                padding=2, count_include_pad=False)
-        conf = (1.0 - occ.clamp(0.0, 1.0)) * torch.exp(-update.abs() / ConfidenceScales.update_px)
-        conf = conf * torch.exp(-residual / ConfidenceScales.photometric)
-        return (conf * in_view.float()).clamp(0.0, 1.0)
+        return confidence_map(left, warped, in_view, occ, update)
 
     # torch API ------------------------------------------------------------------------------
     def _sync(self) -> None:
         if self.device.type == 'cuda':
             torch.cuda.synchronize(self.device)
 
-    def _autocast(self) -> Any:
-        if self.precision == 'fp32':
-            return torch.autocast(self.device.type, enabled=False)
-        return torch.autocast(self.device.type, dtype=DTYPES[self.precision])
-
     @torch.inference_mode()
     def infer_torch(self, left: torch.Tensor, right: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
         """(1,3,H,W) float [0,1] on self.device -> disparity, occlusion prob (1,1,H,W), timings."""
-        disp, occ, _, timings = self._infer_parts(left, right)
+        disp, occ, _, timings, _ = self._infer_parts(left, right)
         return disp, occ, timings
 
     @torch.inference_mode()
     def _infer_parts(self, left: torch.Tensor, right: torch.Tensor,
                      host: tuple[np.ndarray, np.ndarray] | None = None
-                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
-        """infer_torch, plus the size of the last RRU update (1,1,H,W), full-res px. `host`:
-        the same pair as (H, W, 3) float arrays, for the sgbm initializer (else it downloads
-        the phase-1 pair)."""
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float],
+                                tuple[int, int] | None]:
+        """infer_torch, plus the size of the last RRU update (1,1,H,W), full-res px, and the
+        phase-2 tiles refined out of all (None without phase 2). `host`: the same pair as
+        (H, W, 3) float arrays, for the sgbm initializer (else it downloads the phase-1
+        pair)."""
         cfg = self.config
         h, w = left.shape[-2:]
         timings: dict[str, float] = {}
         t = time.perf_counter()
+        d1, o1, u1 = self._phase1_small(left, right, timings, host)
+        self._sync()
+        timings['phase1'] = time.perf_counter() - t
+        if d1.shape[-1] == w:
+            return d1, o1, u1, timings, None
+        t = time.perf_counter()
+        d_up, o_up, u_up = upsample_phase1(d1, o1, u1, (h, w))
+        if not cfg.two_phase:
+            self._sync()
+            timings['upsample'] = time.perf_counter() - t
+            return d_up, o_up, u_up, timings, None
+        disp, occ, update, tiles = self._refine_tiled(left, right, d_up, o_up, u_up,
+                                                      cfg.phase2_iterations)
+        self._sync()
+        timings['phase2'] = time.perf_counter() - t
+        return disp, occ, update, timings, tiles
+
+    def _phase1_small(self, left: torch.Tensor, right: torch.Tensor, timings: dict[str, float],
+                      host: tuple[np.ndarray, np.ndarray] | None
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Phase 1 on the pair resized to phase1_width (as it is when no wider): disparity
+        (phase-1 px), occlusion probability, last RRU update, (1,1,h1,W1) each."""
+        cfg = self.config
+        h, w = left.shape[-2:]
         if w > cfg.phase1_width:
             h1 = max(SIZE_MULTIPLE, int(round(h * cfg.phase1_width / w)))
             small_l = F.interpolate(left, size=(h1, cfg.phase1_width), mode='bilinear',
@@ -178,24 +202,8 @@ class StereoEngine:
                                     antialias=True, align_corners=False)
         else:
             small_l, small_r = left, right
-        d1, o1, u1 = self._phase1(small_l, small_r, max_disparity=cfg.max_disparity
-                                  * small_l.shape[-1] / w, timings=timings, host=host)
-        self._sync()
-        timings['phase1'] = time.perf_counter() - t
-        if small_l.shape[-1] == w:
-            return d1, o1, u1, timings
-        t = time.perf_counter()
-        d_up = resize_disparity(d1, (h, w))
-        o_up = F.interpolate(o1, size=(h, w), mode='bilinear', align_corners=False)
-        if not cfg.two_phase:
-            u_up = resize_disparity(u1, (h, w))
-            self._sync()
-            timings['upsample'] = time.perf_counter() - t
-            return d_up, o_up, u_up, timings
-        disp, occ, update = self._refine_tiled(left, right, d_up, o_up, cfg.phase2_iterations)
-        self._sync()
-        timings['phase2'] = time.perf_counter() - t
-        return disp, occ, update, timings
+        return self._phase1(small_l, small_r, max_disparity=cfg.max_disparity
+                            * small_l.shape[-1] / w, timings=timings, host=host)
 
     def _phase1(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float,
                 timings: dict[str, float], host: tuple[np.ndarray, np.ndarray] | None
@@ -205,12 +213,12 @@ class StereoEngine:
             t = time.perf_counter()
             d0, o0 = self._sgbm_init(left, right, max_disparity, host)
             timings['sgbm_init'] = time.perf_counter() - t
-            return self._refine_tiled(left, right, d0, o0, cfg.phase1_iterations)
+            # Phase 1 is one pass over the whole (small) pair, as the network's own.
+            warped, _ = warp_by_disparity(right, d0)
+            return self._refine_whole(left, warped, d0, o0, cfg.phase1_iterations)
         padder = InputPadder(*left.shape[-2:], multiple=SIZE_MULTIPLE)
-        with self._autocast():
-            out = self.model(padder.pad(left), padder.pad(right), iters=cfg.phase1_iterations)
-        return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float(),
-                padder.unpad(_last_update(out, out.disparity.shape[-2:])))
+        outs = self.runner.phase1(padder.pad(left), padder.pad(right), cfg.phase1_iterations)
+        return tuple(padder.unpad(x) for x in outs)
 
     def _sgbm_init(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float,
                    host: tuple[np.ndarray, np.ndarray] | None
@@ -231,45 +239,58 @@ class StereoEngine:
         both = torch.from_numpy(np.stack([res.disparity, res.occlusion]))[None].to(self.device)
         return both[:, :1], both[:, 1:]
 
-    def _refine_tiled(self, left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
+    def _refine_whole(self, left: torch.Tensor, warped: torch.Tensor, d_init: torch.Tensor,
                       o_init: torch.Tensor, iters: int
                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Warp right by d_init, then per-patch RRU + NLR from zero residual, blended.
-        Returns disparity, occlusion probability and the last RRU update (full-res px)."""
+        """RRU + NLR over the whole image in one pass (padded to the network's multiple)."""
+        padder = InputPadder(*left.shape[-2:], multiple=SIZE_MULTIPLE)
+        outs = self.runner.refine(padder.pad(left), padder.pad(warped), padder.pad(d_init),
+                                  padder.pad(o_init), iters)
+        return tuple(padder.unpad(x) for x in outs)
+
+    def _refine_tiled(self, left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
+                      o_init: torch.Tensor, u_init: torch.Tensor, iters: int
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[int, int]]:
+        """Phase 2: warp right by d_init, then per-patch RRU + NLR from zero residual, blended.
+
+        With phase2_tiles 'adaptive' only the phase2_fraction of tiles that engine.adaptive
+        picks are refined; the others are d_init / o_init / u_init (the upsampled phase 1),
+        blended with the same tile weights. Returns disparity, occlusion probability, the last
+        RRU update (full-res px), and (tiles refined, tiles)."""
         cfg = self.config
         h, w = left.shape[-2:]
-        warped, _ = warp_by_disparity(right, d_init)
-        if h <= cfg.patch_size and w <= cfg.patch_size:
-            # One patch holds the whole image: pad to the network's multiple, not to a patch.
-            padder = InputPadder(h, w, multiple=SIZE_MULTIPLE)
-            with self._autocast():
-                out = self.model.refine(padder.pad(left), padder.pad(warped),
-                                        padder.pad(d_init), padder.pad(o_init), iters=iters)
-            return (padder.unpad(out.disparity).float(), padder.unpad(out.occlusion_prob).float(),
-                    padder.unpad(_last_update(out, out.disparity.shape[-2:])))
+        warped, in_view = warp_by_disparity(right, d_init)
         plan = TilePlan(h, w, cfg.patch_size, cfg.patch_overlap)
+        n = len(plan)
+        if cfg.phase2_tiles == 'adaptive':
+            chosen = select_tiles(tile_scores(plan, left, warped, in_view, o_init, u_init),
+                                  cfg.phase2_fraction)
+        else:
+            chosen = list(range(n))
+        if not chosen:
+            return d_init, o_init, u_init, (0, n)
+        if h <= cfg.patch_size and w <= cfg.patch_size:
+            return (*self._refine_whole(left, warped, d_init, o_init, iters), (1, 1))
         blend_d = plan.blender(1, self.device)
         blend_o = plan.blender(1, self.device)
         blend_u = plan.blender(1, self.device)
-        n = len(plan)
-        for start in range(0, n, cfg.patch_batch):
-            idx = list(range(start, min(n, start + cfg.patch_batch)))
-            with self._autocast():
-                out = self.model.refine(plan.split(left, idx), plan.split(warped, idx),
-                                        plan.split(d_init, idx), plan.split(o_init, idx),
-                                        iters=iters)
-            blend_d.add(out.disparity.float(), idx)
-            blend_o.add(out.occlusion_prob.float(), idx)
-            blend_u.add(_last_update(out, out.disparity.shape[-2:]), idx)
-        return blend_d.result(), blend_o.result(), blend_u.result()
+        for start in range(0, len(chosen), cfg.patch_batch):
+            idx = chosen[start:start + cfg.patch_batch]
+            d, o, u = self.runner.refine(plan.split(left, idx), plan.split(warped, idx),
+                                         plan.split(d_init, idx), plan.split(o_init, idx), iters)
+            blend_d.add(d, idx)
+            blend_o.add(o, idx)
+            blend_u.add(u, idx)
+        if len(chosen) == n:
+            return blend_d.result(), blend_o.result(), blend_u.result(), (n, n)
+        return (blend_d.result(fill=d_init), blend_o.result(fill=o_init),
+                blend_u.result(fill=u_init), (len(chosen), n))
 
 
-def _last_update(out: ORStereoOutput, size: tuple[int, int]) -> torch.Tensor:
-    """|disparity change of the last RRU iteration|, RRU-level -> level-0 px, at `size`
-    (zeros after a single iteration: there is no previous one to compare with)."""
-    its = out.d1_iterations
-    if len(its) < 2:
-        return torch.zeros_like(out.disparity, dtype=torch.float32)
-    step = (its[-1] - its[-2]).float().abs()
-    factor = out.disparity.shape[-1] / step.shape[-1]
-    return F.interpolate(step, size=size, mode='bilinear', align_corners=False) * factor
+def upsample_phase1(disp: torch.Tensor, occ: torch.Tensor, update: torch.Tensor,
+                    size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Phase-1 maps (1,1,h1,W1) -> (1,1,H,W): disparity and last update bilinear and x W/W1
+    (full-res px), occlusion probability bilinear."""
+    return (resize_disparity(disp, size),
+            F.interpolate(occ, size=size, mode='bilinear', align_corners=False),
+            resize_disparity(update, size))

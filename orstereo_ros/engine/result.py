@@ -37,6 +37,9 @@ class StereoResult:
             (engine.confidence); None from a backend that computes none (then
             confidence.confidence_of uses 1 - occlusion).
         retries: what the backend changed and ran again to produce this result, in order.
+        phase2_tiles: (tiles refined, tiles) of phase 2 (fewer with phase2_tiles adaptive);
+            None where there was no phase 2 (sgbm, orstereo_phase1, inputs no wider than
+            phase1_width).
     """
 
     disparity: np.ndarray
@@ -44,6 +47,7 @@ class StereoResult:
     timings: dict[str, float] = field(default_factory=dict)
     confidence: np.ndarray | None = None
     retries: tuple[Retry, ...] = ()
+    phase2_tiles: tuple[int, int] | None = None
 
 
 class StereoBackend(Protocol):
@@ -54,10 +58,13 @@ class StereoBackend(Protocol):
         config: its settings now (after configure, and after changes it made itself, which
             StereoResult.retries report).
         device: where it runs; str() of it is shown ('cpu', 'cuda:0', 'cpu (OpenCV)').
+        runtime: what computes it, shown on /diagnostics: 'torch (cpu)', 'onnxruntime
+            (CUDAExecutionProvider)', 'OpenCV 5.1.0'.
     """
 
     name: str
     config: EngineConfig
+    runtime: str
 
     @property
     def device(self) -> object: ...

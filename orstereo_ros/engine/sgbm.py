@@ -145,6 +145,7 @@ class SgbmEngine:
 
     name = 'sgbm'
     device = 'cpu (OpenCV)'
+    runtime = f'OpenCV {cv2.__version__}'
 
     def __init__(self, config: EngineConfig | None = None) -> None:
         self.config = config or EngineConfig()

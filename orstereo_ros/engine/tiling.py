@@ -85,6 +85,16 @@ class TilePlan:
             w1[-self.overlap:] = ramp.flip(0)
         return w1[:, None] * w1[None, :]
 
+    def coverage(self, device: torch.device | None = None) -> torch.Tensor:
+        """(1, 1, *padded_size): the sum of every tile's weight at each pixel."""
+        p = self.patch
+        ph, pw = self.padded_size
+        w = self.weight(device)
+        total = torch.zeros(1, 1, ph, pw, device=device)
+        for y, x in self.origins:
+            total[0, 0, y:y + p, x:x + p] += w
+        return total
+
     def blender(self, channels: int, device: torch.device | None = None) -> TileBlender:
         """An accumulator that `add`s processed tiles and returns the blended image."""
         return TileBlender(self, channels, device)
@@ -109,8 +119,22 @@ class TileBlender:
             self.sum[0, :, y:y + p, x:x + p] += tile.float() * self.w
             self.norm[0, :, y:y + p, x:x + p] += self.w
 
-    def result(self) -> torch.Tensor:
-        out = self.sum / self.norm.clamp_min(1e-12)
+    def result(self, fill: torch.Tensor | None = None) -> torch.Tensor:
+        """The blended image (1, C, H, W).
+
+        Args:
+            fill: (1, C, H, W) or None. The tiles that were not added count as tiles of
+                `fill`, with the same weights, so a seam between an added tile and a filled
+                one is tapered like any other; pixels that no added tile covers are `fill`
+                exactly.
+        """
+        if fill is None:
+            out = self.sum / self.norm.clamp_min(1e-12)
+        else:
+            fill = self.plan.pad(fill).float()
+            total = self.plan.coverage(self.norm.device)
+            rest = (total - self.norm).clamp_min(0.0)
+            out = torch.where(self.norm > 0, (self.sum + fill * rest) / total, fill)
         return out[:, :, :self.plan.height, :self.plan.width]
 
 

@@ -10,18 +10,17 @@ from torch import nn
 
 def groupwise_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, groups: int
                           ) -> torch.Tensor:
-    """(B, C, H, W) x 2 -> (B, G, D, H, W) mean correlation per channel group, d = 0..D-1."""
+    """(B, C, H, W) x 2 -> (B, G, D, H, W) mean correlation per channel group, d = 0..D-1
+    (0 where x < d: the match would fall left of the right image)."""
     b, c, h, w = left.shape
     cpg = c // groups
     lg = left.view(b, groups, cpg, h, w)
-    rg = right.view(b, groups, cpg, h, w)
-    vol = left.new_zeros(b, groups, num_disp, h, w)
-    for d in range(num_disp):
-        if d == 0:
-            vol[:, :, 0] = (lg * rg).mean(2)
-        elif d < w:
-            vol[:, :, d, :, d:] = (lg[..., d:] * rg[..., :-d]).mean(2)
-    return vol
+    # Right features zero-padded by D-1 on the left, so candidate d is one slice of width w
+    # for every d and w: no branch on the width, which an ONNX export with a dynamic width
+    # would freeze at the traced size.
+    rg = F.pad(right, (num_disp - 1, 0)).view(b, groups, cpg, h, w + num_disp - 1)
+    return torch.stack([(lg * rg[..., num_disp - 1 - d:num_disp - 1 - d + w]).mean(2)
+                        for d in range(num_disp)], dim=2)
 
 
 class BaseDisparityEstimator(nn.Module):

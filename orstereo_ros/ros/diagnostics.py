@@ -152,6 +152,7 @@ class NodeReport:
     name: str
     backend: str
     device: str
+    runtime: str
     fallback: str
     subscribed: bool
     worker_alive: bool
@@ -164,7 +165,7 @@ def _status_values(report: NodeReport, snap: Mapping[str, Any], latency: Mapping
                    sync: Mapping[str, int]) -> dict[str, Any]:
     """The status key/values, in the documented order."""
     values: dict[str, Any] = {
-        'backend': report.backend, 'device': report.device,
+        'backend': report.backend, 'device': report.device, 'runtime': report.runtime,
         'backend fallback': report.fallback or 'none',
         'input rate (Hz)': snap['input_rate_hz'], 'output rate (Hz)': snap['output_rate_hz'],
     }

@@ -149,7 +149,6 @@ class StereoNode(Node):
     @property
     def device(self) -> str:
         return 'none' if self.backend is None else str(self.backend.device)
-
     def wanted_outputs(self) -> set[str]:
         """Outputs to compute: those with a subscriber (all of them with always_process)."""
         return wanted_outputs(self.pubs, self.params.snapshot())
@@ -264,7 +263,8 @@ class StereoNode(Node):
         """The node's DiagnosticStatus now (also published at 1 Hz on /diagnostics)."""
         report = NodeReport(
             name=f'{self.get_fully_qualified_name()}: stereo', backend=self.backend_name,
-            device=self.device, fallback=self.fallback_reason, subscribed=self.subscribed,
+            device=self.device, runtime='none' if self.backend is None else self.backend.runtime,
+            fallback=self.fallback_reason, subscribed=self.subscribed,
             worker_alive=self.worker.alive, sync_failures=self.sync_failures,
             patch_batch=None if self.backend is None else self.backend.config.patch_batch,
             time_jump=self.faults.last_time_jump)

@@ -77,3 +77,29 @@ def test_scale_upsamples_images_and_multiplies_disparity():
 def test_missing_input_path_exits_with_status_2_and_names_it(tmp_path, capsys):
     assert main([str(tmp_path / 'nope'), '--no-progress']) == 2
     assert 'dataset path does not exist' in capsys.readouterr().err
+
+
+class _HalfRefinedBackend(_ZeroBackend):
+    """A stand-in backend that says it refined 3 of its 4 phase-2 tiles."""
+
+    name = 'half'
+
+    def infer(self, left, right):
+        result = super().infer(left, right)
+        result.phase2_tiles = (3, 4)
+        return result
+
+
+@needs_data
+def test_the_fraction_of_phase_2_tiles_refined_is_reported_per_backend(tmp_path, monkeypatch,
+                                                                       capsys):
+    monkeypatch.setitem(BACKENDS, 'half', _HalfRefinedBackend)
+    out_json = tmp_path / 'r.json'
+    assert main([str(TEDDY), '--backend', 'sgbm', 'half', '--json', str(out_json),
+                 '--no-progress']) == 0
+    report = json.loads(out_json.read_text())
+    assert report['backends']['half']['mean']['tiles_refined'] == 0.75
+    assert report['backends']['sgbm']['mean']['tiles_refined'] is None  # no phase 2
+    table = capsys.readouterr().out
+    assert '| tiles refined |' in table.splitlines()[0]
+    assert '| 0.75 |' in table.split('| **mean** | half |')[1].splitlines()[0]

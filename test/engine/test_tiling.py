@@ -53,3 +53,21 @@ def test_input_padder_pads_to_multiples_and_unpads():
     padded = p.pad(x)
     assert padded.shape[-2:] == (96, 128)
     assert torch.equal(p.unpad(padded), x)
+
+
+def test_blending_with_a_fill_counts_the_missing_tiles_as_tiles_of_the_fill():
+    torch.manual_seed(0)
+    h, w = 150, 410
+    plan = TilePlan(h, w, patch=128, overlap=32)
+    fill = torch.rand(1, 1, h, w)
+    tiles = torch.rand(len(plan), 1, 128, 128) + 2.0
+    added = [1, 2, 7]
+    rest = [i for i in range(len(plan)) if i not in added]
+    blender, reference = plan.blender(1), plan.blender(1)
+    blender.add(tiles[added], added)
+    reference.add(tiles[added], added)
+    reference.add(plan.split(fill, rest), rest)
+    out = blender.result(fill=fill)
+    assert torch.allclose(out, reference.result(), atol=1e-5)
+    untouched = blender.norm[..., :h, :w] == 0
+    assert bool(untouched.any()) and torch.equal(out[untouched], fill[untouched])

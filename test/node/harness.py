@@ -254,6 +254,10 @@ class SlowBackend:
     def device(self) -> object:
         return self.inner.device
 
+    @property
+    def runtime(self) -> str:
+        return self.inner.runtime
+
     def configure(self, **changes: Any) -> None:
         self.inner.configure(**changes)
 

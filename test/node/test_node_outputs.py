@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -147,6 +148,7 @@ def test_diagnostics_report_backend_rates_timings_and_counters(sgbm_run):
     values = {kv.key: kv.value for kv in status.values}
     assert status.hardware_id == 'cpu (OpenCV)' and status.level == b'\x00'
     assert values['backend'] == 'sgbm' and values['backend fallback'] == 'none'
+    assert values['runtime'] == f'OpenCV {cv2.__version__}'
     assert float(values['inference total (ms)']) > 0
     assert float(values['latency (ms)']) >= float(values['inference total (ms)'])
     assert (values['dropped sets'], values['sync failures'], values['bad input']) == \

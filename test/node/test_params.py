@@ -28,9 +28,11 @@ def test_default_backend_is_orstereo_with_the_shipped_weights():
 
 def test_engine_parameters_are_the_engine_settings_with_their_defaults():
     cfg = EngineConfig()
-    assert P.ENGINE_PARAMS == ('weights', 'device', 'precision', 'phase1_width', 'patch_size',
-                               'patch_overlap', 'phase1_iterations', 'phase2_iterations',
-                               'patch_batch', 'initializer', 'max_disparity')
+    assert P.ENGINE_PARAMS == ('weights', 'device', 'precision', 'runtime', 'onnx_dir',
+                               'phase1_width', 'patch_size', 'patch_overlap',
+                               'phase1_iterations', 'phase2_iterations', 'patch_batch',
+                               'phase2_tiles', 'phase2_fraction', 'initializer',
+                               'max_disparity')
     assert P.engine_config({s.name: s.default for s in P.PARAMS}) == cfg
     for name in P.ENGINE_PARAMS:
         assert P.SPECS[name].default == getattr(cfg, name), name
@@ -54,7 +56,8 @@ def test_descriptors_carry_types_ranges_and_read_only_flags():
 
 def test_static_parameters_are_the_matcher_sync_and_camera_info_options():
     static = {spec.name for spec in P.PARAMS if not spec.live}
-    assert static == {'backend', 'weights', 'device', 'precision', 'queue_size',
+    assert static == {'backend', 'weights', 'device', 'precision', 'runtime', 'onnx_dir',
+                      'queue_size',
                       'approximate_sync', 'approximate_sync_tolerance_seconds',
                       'cache_camera_info', 'image_transport', 'use_system_default_qos'}
 

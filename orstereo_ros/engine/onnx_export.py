@@ -1,0 +1,478 @@
+"""ONNX export of the network's two entry points for runtime onnxruntime (docs/DEPLOYMENT.md).
+
+`export_models` writes runners.Phase1Graph as phase1.onnx and runners.RefineGraph as refine.onnx
+(and refine_phase1.onnx where phase 1's refinement pass needs another model), each with the
+metadata (`ModelInfo`) that engine.onnx_runtime.OnnxRunner checks before it runs them;
+`verify_export` runs each file and PyTorch on one real pair and reports the largest difference.
+Imports no ROS; onnx and onnxscript are imported when a model is exported or read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from orstereo_ros.engine.config import EngineConfig
+from orstereo_ros.engine.engine import WEIGHTS_DIR
+from orstereo_ros.engine.runners import Phase1Graph, RefineGraph
+from orstereo_ros.errors import BackendError, ConfigError
+from orstereo_ros.model.checkpoint import load_checkpoint
+from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
+from orstereo_ros.model.warp import resize_disparity, warp_by_disparity
+
+__all__ = ['DEFAULT_ONNX_DIR', 'DEFAULT_OPSET', 'FORMAT', 'GRAPHS', 'INPUTS', 'MODEL_NAMES',
+           'OUTPUTS', 'SHAPES', 'Check', 'ExportSettings', 'ExportedModel', 'ModelInfo',
+           'ModelSpec', 'describe', 'export_command', 'export_models', 'phase1_size', 'plan_models',
+           'read_model_info', 'verify_export', 'weights_sha256']
+
+DEFAULT_ONNX_DIR = WEIGHTS_DIR / 'onnx'  # the models of the shipped weights (EngineConfig.onnx_dir)
+FORMAT = 'orstereo-onnx'
+FORMAT_VERSION = 1
+DEFAULT_OPSET = 18  # the lowest torch.onnx (dynamo) writes: it cannot convert this graph down
+OPSETS = (18, 23)
+GRAPHS = ('phase1', 'refine')
+# Graph inputs: images (B, 3, H, W) float32 RGB in [0, 1]; d_init (B, 1, H, W) level-0 px;
+# occ_prob (B, 1, H, W) in [0, 1]. Outputs: (B, 1, H, W) float32 each (runners.NetworkOutputs).
+INPUTS = {'phase1': ('left', 'right'), 'refine': ('left', 'warped_right', 'd_init', 'occ_prob')}
+OUTPUTS = ('disparity', 'occlusion_prob', 'last_update')
+SHAPES = ('dynamic', 'fixed')
+# phase1.onnx: the full network; refine.onnx: the phase-2 patch refiner (phase2_iterations);
+# refine_phase1.onnx: the refiner of phase 1's own pass (initializer sgbm) when refine.onnx
+# cannot serve it (other iteration count, or fixed shapes of another size).
+MODEL_NAMES = ('phase1', 'refine', 'refine_phase1')
+# the names the exporter gives H = 32 h32 and W = 32 w32 -> the names the files carry
+_DIM_NAMES = {'batch': 'batch', f'{SIZE_MULTIPLE}*h32': 'height',
+              f'{SIZE_MULTIPLE}*w32': 'width'}
+
+
+def weights_sha256(path: str | Path) -> str:
+    """Hex sha256 of a weights file (what an export records and the runner compares)."""
+    digest = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for block in iter(lambda: f.read(1 << 20), b''):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def phase1_size(height: int, width: int, phase1_width: int) -> tuple[int, int]:
+    """(H, W) of the phase-1 pass of an input, padded to the network's multiple, as
+    StereoEngine runs it: resized to phase1_width when wider, else the input's own size."""
+    if width > phase1_width:
+        height, width = max(SIZE_MULTIPLE, int(round(height * phase1_width / width))), \
+            phase1_width
+    m = SIZE_MULTIPLE
+    return -(-height // m) * m, -(-width // m) * m
+
+
+@dataclass(frozen=True)
+class ExportSettings:
+    """The engine settings an export is for (EngineConfig names), and how it is exported.
+
+    Attributes:
+        shapes: 'dynamic' (batch, height and width free; H and W multiples of 32) or 'fixed'
+            (height and width of one input size, batch free: for static TensorRT engines).
+        input_size: (height, width) of the camera images, with fixed shapes only.
+        graphs: which of GRAPHS to export (phase1 is needed by initializer network only).
+    """
+
+    phase1_iterations: int = EngineConfig.phase1_iterations
+    phase2_iterations: int = EngineConfig.phase2_iterations
+    patch_size: int = EngineConfig.patch_size
+    phase1_width: int = EngineConfig.phase1_width
+    shapes: str = 'dynamic'
+    input_size: tuple[int, int] | None = None
+    graphs: tuple[str, ...] = GRAPHS
+    opset: int = DEFAULT_OPSET
+
+    def __post_init__(self) -> None:
+        EngineConfig(phase1_iterations=self.phase1_iterations,  # the settings' own checks
+                     phase2_iterations=self.phase2_iterations, patch_size=self.patch_size,
+                     phase1_width=self.phase1_width, patch_overlap=0)
+        if self.shapes not in SHAPES:
+            raise ConfigError(f'shapes: expected one of {SHAPES}, got {self.shapes!r}')
+        if (self.shapes == 'fixed') != (self.input_size is not None):
+            raise ConfigError('fixed shapes need the input size (and dynamic ones none), got '
+                              f'shapes {self.shapes!r}, input_size {self.input_size}')
+        if self.input_size is not None and min(self.input_size) < 1:
+            raise ConfigError(f'input_size: expected (height, width) >= 1, got {self.input_size}')
+        unknown = sorted(set(self.graphs) - set(GRAPHS))
+        if unknown or not self.graphs:
+            raise ConfigError(f'graphs: expected some of {GRAPHS}, got {list(self.graphs)}')
+        if not OPSETS[0] <= self.opset <= OPSETS[1]:
+            raise ConfigError(f'opset: expected {OPSETS[0]}..{OPSETS[1]} (the exporter cannot '
+                              f'convert the graph to an older one), got {self.opset}')
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """One file of an export: its graph, RRU iterations and (fixed shapes) input size."""
+
+    name: str
+    graph: str
+    iterations: int
+    size: tuple[int, int]  # (H, W) traced at; the only size with fixed shapes
+    fixed: bool
+
+    @property
+    def file(self) -> str:
+        return f'{self.name}.onnx'
+
+
+def plan_models(settings: ExportSettings) -> list[ModelSpec]:
+    """The files an export of `settings` writes."""
+    s = settings
+    fixed = s.shapes == 'fixed'
+    if fixed:
+        p1 = phase1_size(*s.input_size, s.phase1_width)
+    else:  # a 4:3 pair at phase1_width: any size serves for tracing
+        p1 = phase1_size(s.phase1_width * 3 // 4, s.phase1_width, s.phase1_width)
+    patch = (s.patch_size, s.patch_size)
+    specs = []
+    if 'phase1' in s.graphs:
+        specs.append(ModelSpec('phase1', 'phase1', s.phase1_iterations, p1, fixed))
+    if 'refine' in s.graphs:
+        specs.append(ModelSpec('refine', 'refine', s.phase2_iterations, patch, fixed))
+        if s.phase1_iterations != s.phase2_iterations or (fixed and p1 != patch):
+            specs.append(ModelSpec('refine_phase1', 'refine', s.phase1_iterations, p1, fixed))
+    return specs
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What an exported file says about itself: its ONNX metadata_props, all strings there.
+
+    Attributes:
+        name, graph, iterations: the file's stem, graph (GRAPHS) and RRU iterations.
+        shapes: 'dynamic' or 'fixed'; size: (H, W) traced at (with fixed shapes, the only one).
+        settings: the engine settings exported for (phase1_iterations, phase2_iterations,
+            patch_size, phase1_width, and input_size with fixed shapes).
+        weights_file, weights_sha256: the checkpoint exported (its name and sha256).
+        model_config: its ModelConfig.to_dict().
+        opset, versions: the ONNX opset and the torch / onnx / onnxscript versions.
+    """
+
+    name: str
+    graph: str
+    iterations: int
+    shapes: str
+    size: tuple[int, int]
+    settings: dict[str, Any]
+    weights_file: str
+    weights_sha256: str
+    model_config: dict[str, Any]
+    opset: int
+    versions: dict[str, str] = field(default_factory=dict)
+
+    def to_metadata(self) -> dict[str, str]:
+        return {'format': FORMAT, 'format_version': str(FORMAT_VERSION), 'name': self.name,
+                'graph': self.graph, 'iterations': str(self.iterations), 'shapes': self.shapes,
+                'size': f'{self.size[0]}x{self.size[1]}',
+                'inputs': ','.join(INPUTS[self.graph]), 'outputs': ','.join(OUTPUTS),
+                'engine_settings': json.dumps(self.settings, sort_keys=True),
+                **{k: str(v) for k, v in self.settings.items() if k != 'input_size'},
+                'weights_file': self.weights_file, 'weights_sha256': self.weights_sha256,
+                'model_config': json.dumps(self.model_config, sort_keys=True),
+                'opset': str(self.opset), **{f'{k}_version': v for k, v in self.versions.items()}}
+
+    @classmethod
+    def from_metadata(cls, props: Mapping[str, str], path: str | Path) -> ModelInfo:
+        """Parse to_metadata's dict.
+
+        Raises:
+            ConfigError: not an orstereo export of this format version (names the file).
+        """
+        if props.get('format') != FORMAT:
+            raise ConfigError(f'{path} is not an ONNX model exported by orstereo_ros.export '
+                              f'(metadata format={props.get("format")!r})')
+        if props.get('format_version') != str(FORMAT_VERSION):
+            raise ConfigError(f'{path}: export format version {props.get("format_version")}, '
+                              f'this code reads {FORMAT_VERSION}: export it again')
+        try:
+            h, w = (int(v) for v in props['size'].split('x'))
+            return cls(name=props['name'], graph=props['graph'],
+                       iterations=int(props['iterations']), shapes=props['shapes'],
+                       size=(h, w), settings=json.loads(props['engine_settings']),
+                       weights_file=props['weights_file'],
+                       weights_sha256=props['weights_sha256'],
+                       model_config=json.loads(props['model_config']),
+                       opset=int(props['opset']),
+                       versions={k[:-len('_version')]: v for k, v in props.items()
+                                 if k.endswith('_version') and k != 'format_version'})
+        except (KeyError, ValueError) as err:
+            raise ConfigError(f'{path}: bad orstereo metadata ({err!r}): export it again') \
+                from err
+
+
+def read_model_info(path: str | Path) -> ModelInfo:
+    """ModelInfo of an exported file, read with the onnx package (weights not loaded).
+
+    Raises:
+        ConfigError: no such file, or not an orstereo export.
+    """
+    import onnx
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f'ONNX model not found: {path}')
+    proto = onnx.load(str(path), load_external_data=False)
+    return ModelInfo.from_metadata({p.key: p.value for p in proto.metadata_props}, path)
+
+
+def export_command(weights: str | Path, out_dir: str | Path,
+                   phase1_iterations: int | None = None,
+                   phase2_iterations: int | None = None) -> str:
+    """The command line that exports `weights` into `out_dir` (for error messages)."""
+    cmd = f'python -m orstereo_ros.export --weights {weights} --out {out_dir}'
+    if phase1_iterations is not None:
+        cmd += f' --phase1-iterations {phase1_iterations}'
+    if phase2_iterations is not None:
+        cmd += f' --phase2-iterations {phase2_iterations}'
+    return cmd
+
+
+class ExportedModel(NamedTuple):
+    path: Path
+    info: ModelInfo
+    seconds: float
+
+
+def _graph(model: ORStereo, spec: ModelSpec) -> torch.nn.Module:
+    cls = Phase1Graph if spec.graph == 'phase1' else RefineGraph
+    return cls(model, spec.iterations).eval()
+
+
+def _example(spec: ModelSpec) -> tuple[torch.Tensor, ...]:
+    """Inputs to trace with: batch 2 (1 would fix the batch axis), values irrelevant."""
+    h, w = spec.size
+    img = torch.rand(2, 3, h, w)
+    if spec.graph == 'phase1':
+        return img, img.clone()
+    return img, img.clone(), torch.full((2, 1, h, w), 8.0), torch.full((2, 1, h, w), 0.1)
+
+
+def _dynamic_shapes(spec: ModelSpec) -> tuple[dict[int, Any], ...]:
+    from torch.export import Dim
+
+    batch = Dim('batch', min=1)
+    if spec.fixed:
+        return tuple({0: batch} for _ in INPUTS[spec.graph])
+    # H = 32 h32 and W = 32 w32: the network's size rule, so its reshapes export generically
+    h32, w32 = Dim('h32', min=1), Dim('w32', min=1)
+    return tuple({0: batch, 2: SIZE_MULTIPLE * h32, 3: SIZE_MULTIPLE * w32}
+                 for _ in INPUTS[spec.graph])
+
+
+def _rename_dims(proto: Any) -> None:
+    """Give the dynamic axes the names of docs/DEPLOYMENT.md (batch, height, width)."""
+    g = proto.graph
+    for value in [*g.input, *g.output, *g.value_info]:
+        for dim in value.type.tensor_type.shape.dim:
+            if dim.HasField('dim_param') and dim.dim_param in _DIM_NAMES:
+                dim.dim_param = _DIM_NAMES[dim.dim_param]
+
+
+def _import_exporter() -> Any:
+    try:
+        import onnx
+        import onnxscript  # noqa: F401  (torch.onnx.export(dynamo=True) needs it)
+    except ImportError as err:
+        raise BackendError(f'exporting ONNX models needs the onnx and onnxscript packages '
+                           f'({err}): pip install onnx onnxscript') from err
+    return onnx
+
+
+def export_models(weights: str | Path, out_dir: str | Path, settings: ExportSettings,
+                  log: Callable[[str], None] | None = None) -> list[ExportedModel]:
+    """Export the graphs of `weights` for `settings` into out_dir (created; files replaced;
+    a refine_phase1.onnx of an earlier export that this one does not need is removed).
+
+    Raises:
+        CheckpointError: unreadable weights.
+        BackendError: onnx or onnxscript not installed.
+        ConfigError: bad settings.
+    """
+    import onnxscript
+
+    onnx = _import_exporter()
+    weights, out_dir = Path(weights), Path(out_dir)
+    model, _ = load_checkpoint(weights)
+    model.eval()
+    sha = weights_sha256(weights)
+    specs = plan_models(settings)
+    engine_settings: dict[str, Any] = {
+        'phase1_iterations': settings.phase1_iterations,
+        'phase2_iterations': settings.phase2_iterations, 'patch_size': settings.patch_size,
+        'phase1_width': settings.phase1_width}
+    if settings.input_size is not None:
+        engine_settings['input_size'] = list(settings.input_size)
+    versions = {'torch': torch.__version__, 'onnx': onnx.__version__,
+                'onnxscript': onnxscript.__version__}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    done = []
+    for spec in specs:
+        t = time.perf_counter()
+        with warnings.catch_warnings():  # the exporter's notes on its own internals
+            warnings.filterwarnings('ignore', message=r'.*(axis name|LeafSpec)')
+            program = torch.onnx.export(
+                _graph(model, spec), _example(spec), dynamo=True, opset_version=settings.opset,
+                input_names=list(INPUTS[spec.graph]), output_names=list(OUTPUTS),
+                dynamic_shapes=_dynamic_shapes(spec), optimize=True, verify=False,
+                verbose=False)
+        proto = program.model_proto
+        _rename_dims(proto)
+        opset = next(o.version for o in proto.opset_import if o.domain in ('', 'ai.onnx'))
+        if opset != settings.opset:  # the exporter falls back to its own when it cannot convert
+            raise BackendError(f'the exporter wrote opset {opset}, not the {settings.opset} '
+                               f'asked for: export with --opset {opset}')
+        info = ModelInfo(name=spec.name, graph=spec.graph, iterations=spec.iterations,
+                         shapes=settings.shapes, size=spec.size, settings=engine_settings,
+                         weights_file=weights.name, weights_sha256=sha,
+                         model_config=model.config.to_dict(), opset=settings.opset,
+                         versions=versions)
+        meta = info.to_metadata()
+        kept = [p for p in proto.metadata_props if p.key not in meta]
+        del proto.metadata_props[:]
+        proto.metadata_props.extend(kept)
+        for key, value in meta.items():
+            proto.metadata_props.add(key=key, value=value)
+        proto.doc_string = (f'ORStereo {spec.graph} graph, {spec.iterations} RRU iterations, '
+                            f'of {weights.name}; see docs/DEPLOYMENT.md')
+        path = out_dir / spec.file
+        tmp = path.with_suffix('.onnx.tmp')
+        onnx.save_model(proto, str(tmp), save_as_external_data=False)
+        tmp.replace(path)
+        done.append(ExportedModel(path, info, time.perf_counter() - t))
+        if log is not None:
+            log(f'{path}: {spec.graph} graph, {spec.iterations} RRU iterations, '
+                f'{_shape_text(info)}, {done[-1].seconds:.0f} s')
+    for name in MODEL_NAMES:  # an earlier export's file this one replaces by nothing
+        if name not in {s.name for s in specs} and (out_dir / f'{name}.onnx').exists():
+            (out_dir / f'{name}.onnx').unlink()
+    return done
+
+
+def _shape_text(info: ModelInfo) -> str:
+    h, w = info.size
+    if info.shapes == 'fixed':
+        return f'fixed {h}x{w} (batch free)'
+    return 'dynamic batch, height, width (multiples of 32)'
+
+
+class Check(NamedTuple):
+    """One file against PyTorch: the input shape run and the largest |ONNX - torch|."""
+
+    name: str
+    shape: tuple[int, ...]
+    disparity_diff: float  # px
+    occlusion_diff: float  # probability
+
+
+def _bchw(img: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1), np.float32))[None]
+
+
+def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    if tuple(x.shape[-2:]) == size:
+        return x
+    return F.interpolate(x, size=size, mode='bilinear', antialias=True, align_corners=False)
+
+
+@torch.inference_mode()
+def _verify_inputs(model: ORStereo, info: ModelInfo, left: torch.Tensor, right: torch.Tensor,
+                   patch_size: int, phase1_width: int) -> dict[str, tuple[torch.Tensor, ...]]:
+    """Inputs of each use of the graphs, from one real pair (1, 3, H, W): 'phase1' the
+    phase-1 pair; 'refine_phase1' that pair with the phase-1 network's output (torch) as the
+    initial estimate; 'refine' two patches of the full-size pair (top-left, bottom-right)
+    with that estimate upsampled (the pair is enlarged first if smaller than a patch)."""
+    h1, w1 = phase1_size(*left.shape[-2:], phase1_width)
+    p_l, p_r = _resize(left, (h1, w1)), _resize(right, (h1, w1))
+    iters = info.settings['phase1_iterations']
+    d1, o1, _ = Phase1Graph(model, iters)(p_l, p_r)
+    h, w = left.shape[-2:]
+    k = max(1.0, patch_size / h, patch_size / w)
+    size = (int(np.ceil(h * k)), int(np.ceil(w * k)))
+    full_l, full_r = _resize(left, size), _resize(right, size)
+    d_full = resize_disparity(d1, size)
+    o_full = F.interpolate(o1, size=size, mode='bilinear', align_corners=False)
+    warped = warp_by_disparity(full_r, d_full)[0]
+    ps = patch_size
+    crops = [(slice(0, ps), slice(0, ps)), (slice(size[0] - ps, size[0]),
+                                            slice(size[1] - ps, size[1]))]
+
+    def patches(x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x[..., ys, xs] for ys, xs in crops])
+
+    return {'phase1': (p_l, p_r),
+            'refine_phase1': (p_l, warp_by_disparity(p_r, d1)[0], d1, o1),
+            'refine': tuple(patches(x) for x in (full_l, warped, d_full, o_full))}
+
+
+def verify_export(out_dir: str | Path, weights: str | Path, left: np.ndarray,
+                  right: np.ndarray, patch_size: int | None = None,
+                  phase1_width: int | None = None) -> list[Check]:
+    """Run each exported file of out_dir (onnxruntime, CPU) and its PyTorch graph on the
+    inputs one real pair gives it (see _verify_inputs), with the settings it was exported
+    for; with dynamic shapes, patch_size / phase1_width may be set smaller to run faster.
+    With fixed shapes the pair is resized to the exported input size.
+
+    Args:
+        left, right: (H, W, 3) float32 RGB in [0, 1].
+
+    Raises:
+        ConfigError: no exported file in out_dir, or one of other weights.
+        BackendError: onnxruntime not installed.
+    """
+    try:
+        import onnxruntime as ort
+    except ImportError as err:
+        raise BackendError(f'verifying needs onnxruntime ({err}): pip install onnxruntime') \
+            from err
+    out_dir, weights = Path(out_dir), Path(weights)
+    files = [out_dir / f'{n}.onnx' for n in MODEL_NAMES if (out_dir / f'{n}.onnx').is_file()]
+    if not files:
+        raise ConfigError(f'no exported model ({", ".join(MODEL_NAMES)}.onnx) in {out_dir}')
+    model, _ = load_checkpoint(weights)
+    model.eval()
+    sha = weights_sha256(weights)
+    lt, rt = _bchw(left), _bchw(right)
+    checks = []
+    inputs: dict[str, tuple[torch.Tensor, ...]] | None = None
+    for path in files:
+        info = read_model_info(path)
+        if info.weights_sha256 != sha:
+            raise ConfigError(f'{path} was exported from {info.weights_file}, not from {weights}')
+        if inputs is None:
+            s = info.settings
+            if info.shapes == 'fixed':
+                lt, rt = (_resize(x, tuple(s['input_size'])) for x in (lt, rt))
+                patch_size, phase1_width = s['patch_size'], s['phase1_width']
+            inputs = _verify_inputs(model, info, lt, rt, patch_size or s['patch_size'],
+                                    phase1_width or s['phase1_width'])
+        args = inputs[info.name]
+        sess = ort.InferenceSession(str(path), providers=['CPUExecutionProvider'])
+        got = sess.run(list(OUTPUTS), {n: a.numpy() for n, a in zip(INPUTS[info.graph], args,
+                                                                     strict=True)})
+        spec = ModelSpec(info.name, info.graph, info.iterations, info.size, False)
+        with torch.inference_mode():
+            want = _graph(model, spec)(*args)
+        checks.append(Check(path.name, tuple(args[0].shape),
+                            float(np.abs(got[0] - want[0].numpy()).max()),
+                            float(np.abs(got[1] - want[1].numpy()).max())))
+    return checks
+
+
+def describe(checks: Sequence[Check]) -> list[str]:
+    """One line per check, for reports."""
+    return [f'{c.name} vs PyTorch on {"x".join(map(str, c.shape))}: max |disparity '
+            f'difference| {c.disparity_diff:.2g} px, occlusion {c.occlusion_diff:.2g}'
+            for c in checks]
