@@ -288,7 +288,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1))
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())
