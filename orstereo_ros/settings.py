@@ -20,7 +20,8 @@ import yaml
 
 from orstereo_ros.errors import ConfigError
 
-__all__ = ['Setting', 'parse_assignment', 'read_params_file', 'setting', 'settings_of']
+__all__ = ['Setting', 'parse_assignment', 'parse_size', 'read_params_file', 'setting',
+           'settings_of']
 
 _KINDS = {bool: 'true or false', int: 'an integer', float: 'a float', str: 'a string'}
 
@@ -151,3 +152,19 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     except yaml.YAMLError:
         return name, value
 
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'WIDTHxHEIGHT' -> (width, height), positive ints (an argparse type).
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    import argparse
+
+    try:
+        w, h = (int(v) for v in text.lower().split('x'))
+    except ValueError:
+        w = h = 0
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f'expected WIDTHxHEIGHT, got {text!r}')
+    return w, h

@@ -35,6 +35,7 @@ from orstereo_ros.engine.onnx_export import (
 )
 from orstereo_ros.engine.result import to_rgb_float
 from orstereo_ros.errors import ConfigError, OrstereoError
+from orstereo_ros.settings import parse_size
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_PAIR = tuple(REPO.parent / 'shared' / 'data' / 'middlebury2005_third' / 'Art' / name
@@ -42,12 +43,9 @@ DEFAULT_PAIR = tuple(REPO.parent / 'shared' / 'data' / 'middlebury2005_third' / 
 DEFAULT_TOLERANCE = 0.01  # px
 
 
-def _size(text: str) -> tuple[int, int]:
+def _height_width(text: str) -> tuple[int, int]:
     """'WIDTHxHEIGHT' -> (height, width)."""
-    try:
-        w, h = (int(v) for v in text.lower().split('x'))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected WIDTHxHEIGHT, got {text!r}') from None
+    w, h = parse_size(text)
     return h, w
 
 
@@ -73,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--fixed-shapes', action='store_true',
                    help='fix height and width (batch stays free) for one camera size, '
                    '--input-size; default: dynamic batch, height and width')
-    p.add_argument('--input-size', type=_size, default=None, metavar='WxH',
+    p.add_argument('--input-size', type=_height_width, default=None, metavar='WxH',
                    help='camera image size, with --fixed-shapes')
     p.add_argument('--graphs', nargs='+', choices=GRAPHS, default=list(GRAPHS),
                    help='graphs to export (default both; phase1 serves initializer network '

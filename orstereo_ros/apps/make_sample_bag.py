@@ -12,14 +12,7 @@ import sys
 
 from orstereo_ros.apps.sample import SampleSpec, real_frames, synthetic_frames, write_sample_bag
 from orstereo_ros.errors import OrstereoError
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split('x'))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected WIDTHxHEIGHT, got {text!r}') from None
-    return w, h
+from orstereo_ros.settings import parse_size
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument('--synthetic', action='store_true', help='rendered scenes, exact GT')
     p.add_argument('--frames', type=int, default=5, help='frames to write (default 5)')
     p.add_argument('--rate', type=float, default=10.0, help='frame rate in Hz (default 10)')
-    p.add_argument('--size', type=_size, default=(320, 240),
+    p.add_argument('--size', type=parse_size, default=(320, 240),
                    help='WxH of rendered scenes (default 320x240)')
     p.add_argument('--scale', type=float, default=1.0, help='downscale real scenes (0 < s <= 1)')
     p.add_argument('--max-disparity', type=float, default=48.0,

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from orstereo_ros import settings
 from orstereo_ros.benchmarks.memory import PeakMemory
 from orstereo_ros.engine.config import PHASE2_TILES, RUNTIMES
 from orstereo_ros.engine.engine import EngineConfig, StereoEngine, default_weights_path
@@ -80,14 +81,10 @@ def load_engine(profile: str, device: str, precision: str, cfg: EngineConfig) ->
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """'4k' / '1080p' / '540p' or 'HxW' -> (height, width)."""
+    """'4k' / '1080p' / '540p' or 'WIDTHxHEIGHT' -> (height, width)."""
     if text in SIZES:
         return SIZES[text]
-    try:
-        h, w = (int(v) for v in text.lower().split('x'))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected one of {list(SIZES)} or HxW, got '
-                                         f'{text!r}') from None
+    w, h = settings.parse_size(text)
     return h, w
 
 
@@ -96,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='python -m orstereo_ros.benchmark [backends]',
                                 description=__doc__.splitlines()[0])
     p.add_argument('--sizes', nargs='+', default=[SIZES[k] for k in SIZES], type=parse_size,
-                   help=f'{", ".join(SIZES)} or HxW (default: all three)')
+                   help=f'{", ".join(SIZES)} or WxH (default: all three)')
     p.add_argument('--profiles', nargs='+', default=list(MODEL_PROFILES),
                    choices=list(MODEL_PROFILES))
     p.add_argument('--devices', nargs='+', default=None, help='default: cpu, and cuda if present')

@@ -8,7 +8,7 @@ SMALL = ['-p', 'phase1_width:=64', '-p', 'patch_size:=64', '-p', 'patch_overlap:
 
 
 def test_rows_per_runtime_and_tile_mode_with_ratios_to_sgbm(capsys):
-    backends.main(['--sizes', '96x160', '--profiles', 'small', 'small_gated', '--runtimes',
+    backends.main(['--sizes', '160x96', '--profiles', 'small', 'small_gated', '--runtimes',
                    'torch', 'onnxruntime', '--phase2-tiles', 'all', 'adaptive', *SMALL])
     out = capsys.readouterr().out
     rows = [[c.strip() for c in line.strip('|').split('|')] for line in out.splitlines()
