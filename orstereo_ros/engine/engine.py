@@ -28,10 +28,18 @@ from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
 from orstereo_ros.model.warp import resize_disparity, warp_by_disparity
 
-__all__ = ['DTYPES', 'EngineConfig', 'StereoEngine', 'default_weights_path']
+__all__ = ['DTYPES', 'EngineConfig', 'StereoEngine', 'default_weights_path', 'phase1_shape']
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / 'weights'
 DEFAULT_WEIGHTS = 'orstereo_small.safetensors'
+
+
+def phase1_shape(height: int, width: int, phase1_width: int) -> tuple[int, int]:
+    """(h1, w1) of the phase-1 pair: resized to phase1_width (at least SIZE_MULTIPLE high)
+    when wider, else the input's own size."""
+    if width <= phase1_width:
+        return height, width
+    return max(SIZE_MULTIPLE, int(round(height * phase1_width / width))), phase1_width
 
 
 def default_weights_path() -> Path:
@@ -194,12 +202,10 @@ class StereoEngine:
         (phase-1 px), occlusion probability, last RRU update, (1,1,h1,W1) each."""
         cfg = self.config
         h, w = left.shape[-2:]
-        if w > cfg.phase1_width:
-            h1 = max(SIZE_MULTIPLE, int(round(h * cfg.phase1_width / w)))
-            small_l = F.interpolate(left, size=(h1, cfg.phase1_width), mode='bilinear',
-                                    antialias=True, align_corners=False)
-            small_r = F.interpolate(right, size=(h1, cfg.phase1_width), mode='bilinear',
-                                    antialias=True, align_corners=False)
+        size = phase1_shape(h, w, cfg.phase1_width)
+        if size != (h, w):
+            small_l, small_r = (F.interpolate(x, size=size, mode='bilinear', antialias=True,
+                                              align_corners=False) for x in (left, right))
         else:
             small_l, small_r = left, right
         return self._phase1(small_l, small_r, max_disparity=cfg.max_disparity

@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from orstereo_ros.engine.config import EngineConfig
-from orstereo_ros.engine.engine import WEIGHTS_DIR
+from orstereo_ros.engine.engine import WEIGHTS_DIR, phase1_shape
 from orstereo_ros.engine.runners import Phase1Graph, RefineGraph
 from orstereo_ros.errors import BackendError, ConfigError
 from orstereo_ros.model.checkpoint import load_checkpoint
@@ -67,9 +67,7 @@ def weights_sha256(path: str | Path) -> str:
 def phase1_size(height: int, width: int, phase1_width: int) -> tuple[int, int]:
     """(H, W) of the phase-1 pass of an input, padded to the network's multiple, as
     StereoEngine runs it: resized to phase1_width when wider, else the input's own size."""
-    if width > phase1_width:
-        height, width = max(SIZE_MULTIPLE, int(round(height * phase1_width / width))), \
-            phase1_width
+    height, width = phase1_shape(height, width, phase1_width)
     m = SIZE_MULTIPLE
     return -(-height // m) * m, -(-width // m) * m
 
