@@ -1,4 +1,5 @@
-"""Train ORStereo on rendered scenes: `python -m orstereo_ros.train` (orstereo_ros.apps.train)."""
+"""Train ORStereo (rendered scenes, optionally real pairs with proxy labels): `python -m
+orstereo_ros.train` (orstereo_ros.apps.train)."""
 
 from __future__ import annotations
 

@@ -13,10 +13,17 @@ out="${OUT:-out/device}"
 mkdir -p "$out"
 rm -rf "$out/run" && cp -r runs/orstereo_small "$out/run"
 nvidia-smi --query-gpu=name,memory.total --format=csv > "$out/gpu.txt" || true
+# The run's real pairs (train --real-fraction) live in ../shared/data, which a device copy of
+# the working tree may lack: then this burst trains on rendered scenes only, and says so.
+real=()
+if [ ! -d ../shared/data ]; then
+  real=(--real-fraction 0)
+  echo "no ../shared/data here: rendered scenes only (--real-fraction 0)" > "$out/real_pairs.txt"
+fi
 timeout $(( ${MINUTES:-8} * 60 + 90 )) python -m orstereo_ros.train --run-dir "$out/run" \
     --device cuda --minutes "${MINUTES:-8}" --batch-size "${BATCH:-16}" \
     --workers "${WORKERS:-14}" --threads 2 --checkpoint-minutes 2 --validate-every 1000 \
-    2>&1 | tr '\r' '\n' | grep -v '^train:' > "$out/train.log" || true
+    "${real[@]}" 2>&1 | tr '\r' '\n' | grep -v '^train:' > "$out/train.log" || true
 if [ "${BENCHMARK:-1}" = 1 ]; then
   mkdir -p orstereo_ros/weights && cp "$out/run/last.safetensors" orstereo_ros/weights/orstereo_small.safetensors
   timeout 240 python -m orstereo_ros.benchmark --devices cuda --sizes 540p 1080p 4k \

@@ -36,9 +36,9 @@ from orstereo_ros.engine.onnx_export import (
 from orstereo_ros.engine.result import to_rgb_float
 from orstereo_ros.errors import ConfigError, OrstereoError
 from orstereo_ros.settings import parse_size
+from orstereo_ros.training.real_pairs import SHARED_DATA
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_PAIR = tuple(REPO.parent / 'shared' / 'data' / 'middlebury2005_third' / 'Art' / name
+DEFAULT_PAIR = tuple(SHARED_DATA / 'middlebury2005_third' / 'Art' / name
                      for name in ('view1.png', 'view5.png'))
 DEFAULT_TOLERANCE = 0.01  # px
 

@@ -1,8 +1,9 @@
-"""Train ORStereo on rendered scenes: `python -m orstereo_ros.train --minutes 60`.
+"""Train ORStereo: `python -m orstereo_ros.train --minutes 60`.
 
 Resumes from <run-dir>/last.safetensors when present, with the recipe saved in
-<run-dir>/train_config.json: options given on the command line override it. Never trains on
-../shared/data.
+<run-dir>/train_config.json: options given on the command line override it. Trains on the
+renderer's scenes, and with --real-fraction also on GT-free real pairs with SGBM proxy labels
+(training.real_pairs); never on a scene with GT.
 """
 
 from __future__ import annotations
@@ -117,6 +118,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--cache', default=d.cache_dir, metavar='DIR',
                    help='train on samples pre-rendered by python -m orstereo_ros.training.cache '
                         '(same recipe), read with no loader process')
+    p.add_argument('--real-fraction', type=float, default=d.real_fraction,
+                   help='share of steps on real, GT-free pairs with SGBM proxy labels '
+                        '(training.real_pairs)')
+    p.add_argument('--real-pairs', nargs='+', default=list(d.real_pairs), metavar='SCENE',
+                   help='those pairs (default: the permissively licensed GT-free pairs of '
+                        '../shared/data); a scene with GT is refused')
     p.add_argument('--seed', type=int, default=d.seed)
     return p
 
@@ -142,6 +149,7 @@ def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
                           checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
                           channels_last=not a.no_channels_last, cache_dir=a.cache,
+                          real_fraction=a.real_fraction, real_pairs=tuple(a.real_pairs),
                           seed=a.seed)
         trainer = Trainer(cfg)
     except (ValueError, CheckpointError) as err:  # bad settings or checkpoint: no traceback

@@ -17,6 +17,7 @@ Formats (each detected from its file names, never from a dataset path):
   disparity/.../left/NNNN.pfm. A scene is the left image path.
 - TartanAir: .../image_left/NNNNNN_left.png, image_right/NNNNNN_right.png,
   depth_left/NNNNNN_left_depth.npy; disparity = 80 / depth (fx 320 px x baseline 0.25 m).
+- A plain pair: a folder with left.png and right.png (no GT), e.g. a demo pair.
 - ORStereo 4K set: a folder with one *_lu1.png (float32 disparity packed in 4 uint8 channels,
   little-endian), an occlusion png with 'occ' in its name (255 = visible), and left/right
   images with 'left' / 'right' in their names.
@@ -160,6 +161,11 @@ def _load_middlebury2014(path: Path) -> StereoSample:
     return _sample(path, 'middlebury2014', left, right, disp, nonocc, _name(path))
 
 
+def _load_pair(path: Path) -> StereoSample:
+    left, right = read_rgb(path / 'left.png'), read_rgb(path / 'right.png')
+    return _sample(path, 'pair', left, right, None, None, _name(path, 1))
+
+
 def _load_middlebury2005(path: Path) -> StereoSample:
     left, right = read_rgb(path / 'view1.png'), read_rgb(path / 'view5.png')
     scale = float(max(1, round(1370.0 / left.shape[1])))
@@ -264,6 +270,8 @@ def sniff_format(path: Path) -> str | None:
             return 'middlebury2003'
         if _orstereo4k_files(path) is not None:
             return 'orstereo4k'
+        if (path / 'left.png').is_file() and (path / 'right.png').is_file():
+            return 'pair'
         return None
     if path.suffix.lower() != '.png' or not path.is_file():
         return None
@@ -281,6 +289,7 @@ LOADERS: dict[str, Callable[[Path], StereoSample]] = {
     'middlebury2014': _load_middlebury2014, 'middlebury2005': _load_middlebury2005,
     'middlebury2003': _load_middlebury2003, 'kitti2015': _load_kitti,
     'sceneflow': _load_sceneflow, 'tartanair': _load_tartanair, 'orstereo4k': _load_orstereo4k,
+    'pair': _load_pair,
 }
 
 _GT_FILES = {
@@ -292,6 +301,7 @@ _GT_FILES = {
     'tartanair': lambda p: (p.parent.parent / 'depth_left'
                             / (p.name[:-len('_left.png')] + '_left_depth.npy')).is_file(),
     'orstereo4k': lambda p: True,
+    'pair': lambda p: False,
 }
 
 

@@ -43,6 +43,7 @@ from orstereo_ros.model.config import get_profile
 from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
+from orstereo_ros.training.real_pairs import RealPairStream, build_pool, default_real_pairs
 from orstereo_ros.training.sample_cache import CachedStream
 
 LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'gate', 'epe',
@@ -81,7 +82,13 @@ class TrainConfig:
     amp: bool = True  # bf16 autocast on CUDA
     channels_last: bool = True  # 2-D convolutions in NHWC (faster with oneDNN and cuDNN)
     cache_dir: str = ''  # read pre-rendered samples from here (training.cache), no workers
+    real_fraction: float = 0.0  # share of steps on real pairs with SGBM proxy labels
+    real_pairs: tuple[str, ...] = ()  # their scene paths (empty: real_pairs.default_real_pairs)
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.real_fraction <= 1.0:
+            raise ValueError(f'real_fraction must be in [0, 1], got {self.real_fraction}')
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -192,6 +199,14 @@ class Trainer:
         # A bad cache fails here, before any training.
         self.cache = CachedStream(cfg.cache_dir, cfg.sample, seed=cfg.seed + self.step) \
             if cfg.cache_dir else None
+        self.real = None  # and bad or missing real pairs fail here too
+        if cfg.real_fraction > 0:
+            pool = build_pool(cfg.real_pairs or default_real_pairs(), cfg.sample)
+            labelled = sum(int(p.labelled.sum()) for p in pool) / sum(p.labelled.size
+                                                                       for p in pool)
+            print(f'{len(pool)} proxy-labelled real copies, {100 * labelled:.0f} % of their '
+                  'pixels labelled', flush=True)
+            self.real = RealPairStream(pool, cfg.sample, seed=cfg.seed + self.step)
         (self.run_dir / 'train_config.json').write_text(json.dumps(asdict(self.cfg), indent=2))
 
     def _trainable_parameters(self) -> list[torch.nn.Parameter]:
@@ -226,6 +241,9 @@ class Trainer:
             workers = cfg.workers
         loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=workers,
                             persistent_workers=workers > 0)
+        batches = iter(loader)
+        real_batches = iter(DataLoader(self.real, batch_size=cfg.batch_size)) \
+            if self.real is not None else None
         val = validation_set(cfg.sample)
         log_path = self.run_dir / 'log.csv'
         new_log = not log_path.is_file()
@@ -247,7 +265,11 @@ class Trainer:
                    desc='train (CPU s)' if cfg.cpu_minutes else 'train', mininterval=10)
         amp = self.device.type == 'cuda' and cfg.amp
         try:
-            for batch in loader:
+            while True:
+                # A real batch draws from the rng only when real pairs are on, so runs without
+                # them keep their random sequence.
+                real = real_batches is not None and self.rng.random() < cfg.real_fraction
+                batch = next(real_batches if real else batches)
                 t0 = time.time()
                 cpu_out = 0 < cfg.cpu_minutes * 60 < time.process_time() - cpu_start
                 if t0 - t_start > cfg.minutes * 60 or self.step >= cfg.max_steps or cpu_out:
@@ -269,7 +291,8 @@ class Trainer:
                 self.step += 1
                 dt = time.time() - t0
                 self.seconds += dt
-                row = {'step': self.step, 'time': round(self.seconds, 1), 'mode': mode,
+                row = {'step': self.step, 'time': round(self.seconds, 1),
+                       'mode': f'{mode}-real' if real else mode,
                        'lr': lr, 'grad_norm': float(gn), **terms}
                 if self.step % cfg.validate_every == 0:
                     row.update(validate(self.model, val, self.device, cfg.iters))

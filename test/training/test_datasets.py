@@ -8,7 +8,7 @@ import pytest
 
 from orstereo_ros.errors import InputError
 from orstereo_ros.pfm import read_pfm, write_pfm
-from orstereo_ros.training.datasets import find_scenes, load_scene, sniff_format
+from orstereo_ros.training.datasets import find_scenes, has_ground_truth, load_scene, sniff_format
 
 DATA = Path(__file__).resolve().parents[2].parent / 'shared' / 'data'
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f'no shared data at {DATA}')
@@ -175,3 +175,15 @@ def test_shared_gt_scales_are_right_warping_by_gt_beats_zero_disparity_threefold
         err_gt = np.abs(warped - s.left).mean(axis=2)[m].mean()
         err_zero = np.abs(s.right.astype(np.float32) - s.left).mean(axis=2)[m].mean()
         assert err_gt * 3 < err_zero, (s.name, err_gt, err_zero)
+
+
+def test_a_folder_of_left_and_right_png_is_a_pair_without_gt(tmp_path):
+    left = np.full((40, 60, 3), 80, np.uint8)
+    right = np.full((40, 60, 3), 90, np.uint8)
+    cv2.imwrite(str(tmp_path / 'left.png'), left)
+    cv2.imwrite(str(tmp_path / 'right.png'), right)
+    assert sniff_format(tmp_path) == 'pair' and not has_ground_truth(tmp_path)
+    scene = load_scene(tmp_path)
+    assert scene.disparity is None and not scene.valid.any()
+    assert scene.left.shape == (40, 60, 3) and int(scene.right[0, 0, 0]) == 90
+    assert find_scenes(tmp_path, require_gt=True) == []
