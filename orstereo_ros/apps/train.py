@@ -27,11 +27,10 @@ from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS  # noqa: E402
 from orstereo_ros.synth.render import SCENE_PRESETS  # noqa: E402
 from orstereo_ros.training.data import SampleConfig  # noqa: E402
 from orstereo_ros.training.loop import TrainConfig, Trainer  # noqa: E402
-from orstereo_ros.training.parallel import train_data_parallel  # noqa: E402
 
 # Settings of one invocation or one machine: never taken from a saved run.
 NOT_RESUMED = frozenset({'run_dir', 'minutes', 'cpu_minutes', 'device', 'threads', 'workers',
-                         'amp', 'channels_last', 'cache_dir', 'processes'})
+                         'amp', 'channels_last', 'cache_dir'})
 _UNSET = object()
 
 
@@ -110,11 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
                         'match the profile (the rest start fresh); ignored on resume')
     p.add_argument('--checkpoint-minutes', type=float, default=d.checkpoint_minutes)
     p.add_argument('--validate-every', type=int, default=d.validate_every)
-    p.add_argument('--threads', type=int, default=d.threads, help='threads per process')
-    p.add_argument('--processes', type=int, default=d.processes,
-                   help='data-parallel CPU processes, each with --threads threads and '
-                        '--batch-size / processes samples a step (2 x 1 thread: faster on 2 '
-                        'cores than 1 x 2)')
+    p.add_argument('--threads', type=int, default=d.threads)
     p.add_argument('--workers', type=int, default=d.workers)
     p.add_argument('--device', default=d.device)
     p.add_argument('--no-amp', action='store_true', help='disable bf16 autocast on CUDA')
@@ -155,16 +150,10 @@ def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
                           channels_last=not a.no_channels_last, cache_dir=a.cache,
                           real_fraction=a.real_fraction, real_pairs=tuple(a.real_pairs),
-                          processes=a.processes, seed=a.seed)
-        trainer = Trainer(cfg) if cfg.processes == 1 else None
+                          seed=a.seed)
+        trainer = Trainer(cfg)
     except (ValueError, CheckpointError) as err:  # bad settings or checkpoint: no traceback
         p.error(str(err))
-    if trainer is None:  # the ranks build their own trainers; their errors come back here
-        try:
-            train_data_parallel(cfg)
-        except RuntimeError as err:
-            p.exit(1, f'{p.prog}: error: {err}\n')
-        return
     # SIGTERM (and SIGINT, also when a background shell ignores it) ends the run through the
     # loop's `finally`, which saves the checkpoint.
     def stop(signum: int, frame: object) -> None:

@@ -46,7 +46,6 @@ from orstereo_ros.training.losses import LossWeights, orstereo_loss
 from orstereo_ros.training.real_pairs import RealPairStream, build_pool, default_real_pairs
 from orstereo_ros.training.sample_cache import CachedStream
 
-RANK_SEED_STRIDE = 7919  # sample-stream seeds of data-parallel ranks differ by this
 LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'gate', 'epe',
               'grad_norm')
 VAL_FIELDS = ('val-full-epe', 'val-refine-epe', 'val-init-epe')
@@ -85,19 +84,11 @@ class TrainConfig:
     cache_dir: str = ''  # read pre-rendered samples from here (training.cache), no workers
     real_fraction: float = 0.0  # share of steps on real pairs with SGBM proxy labels
     real_pairs: tuple[str, ...] = ()  # their scene paths (empty: real_pairs.default_real_pairs)
-    # Data-parallel CPU processes (training.parallel), each with `threads` threads and
-    # batch_size / processes samples a step; 1: this process alone.
-    processes: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.real_fraction <= 1.0:
             raise ValueError(f'real_fraction must be in [0, 1], got {self.real_fraction}')
-        if self.processes < 1 or self.batch_size % self.processes:
-            raise ValueError(f'processes ({self.processes}) must be >= 1 and divide batch_size '
-                             f'({self.batch_size})')
-        if self.processes > 1 and self.device not in ('cpu', 'auto'):
-            raise ValueError(f'processes > 1 is for CPUs; device {self.device!r} trains in one')
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -158,35 +149,14 @@ def validate(model: ORStereo, samples: list[dict[str, torch.Tensor]], device: to
     return {k: float(np.mean(v)) for k, v in res.items()}
 
 
-class StepModule(torch.nn.Module):
-    """The model with one forward for both training modes, so that DistributedDataParallel
-    (which hooks forward only) also syncs the gradients of refine steps."""
-
-    def __init__(self, model: ORStereo) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, batch: dict[str, torch.Tensor], mode: str, iters: int):
-        return forward_mode(self.model, batch, mode, iters)
-
-
 class Trainer:
-    """Owns model, optimizer and run directory; `run()` trains for cfg.minutes.
+    """Owns model, optimizer and run directory; `run()` trains for cfg.minutes."""
 
-    With cfg.processes > 1 it is one rank of a data-parallel group whose process group is
-    already up (training.parallel): rank 0 alone logs, validates and writes the run folder;
-    every rank draws its own samples and the same modes.
-    """
-
-    def __init__(self, cfg: TrainConfig, rank: int = 0) -> None:
+    def __init__(self, cfg: TrainConfig) -> None:
         self.cfg = cfg
-        self.rank, self.lead = rank, rank == 0
-        self.stop_requested = False  # set by a signal handler (data-parallel ranks)
         torch.set_num_threads(cfg.threads)
         self.device = torch.device('cuda' if cfg.device == 'auto' and torch.cuda.is_available()
                                    else ('cpu' if cfg.device == 'auto' else cfg.device))
-        if cfg.processes > 1:
-            self.device = torch.device('cpu')
         self.run_dir = Path(cfg.run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.model_path = self.run_dir / 'last.safetensors'
@@ -225,28 +195,19 @@ class Trainer:
             except (RuntimeError, KeyError, ValueError) as err:
                 raise CheckpointError(f'cannot resume optimizer from {self.state_path}: {err}'
                                       ) from err
-        self.rng = np.random.default_rng(cfg.seed + self.step)  # modes: the same on every rank
-        stream_seed = cfg.seed + self.step + RANK_SEED_STRIDE * rank
+        self.rng = np.random.default_rng(cfg.seed + self.step)
         # A bad cache fails here, before any training.
-        self.cache = CachedStream(cfg.cache_dir, cfg.sample, seed=stream_seed) \
+        self.cache = CachedStream(cfg.cache_dir, cfg.sample, seed=cfg.seed + self.step) \
             if cfg.cache_dir else None
         self.real = None  # and bad or missing real pairs fail here too
         if cfg.real_fraction > 0:
             pool = build_pool(cfg.real_pairs or default_real_pairs(), cfg.sample)
             labelled = sum(int(p.labelled.sum()) for p in pool) / sum(p.labelled.size
                                                                        for p in pool)
-            if self.lead:
-                print(f'{len(pool)} proxy-labelled real copies, {100 * labelled:.0f} % of their '
-                      'pixels labelled', flush=True)
-            self.real = RealPairStream(pool, cfg.sample, seed=stream_seed)
-        self.net: torch.nn.Module = StepModule(self.model)
-        if cfg.processes > 1:
-            # Refine steps leave the BDE and BME out of the graph.
-            self.net = torch.nn.parallel.DistributedDataParallel(self.net,
-                                                                 find_unused_parameters=True)
-        if self.lead:
-            (self.run_dir / 'train_config.json').write_text(json.dumps(asdict(self.cfg),
-                                                                       indent=2))
+            print(f'{len(pool)} proxy-labelled real copies, {100 * labelled:.0f} % of their '
+                  'pixels labelled', flush=True)
+            self.real = RealPairStream(pool, cfg.sample, seed=cfg.seed + self.step)
+        (self.run_dir / 'train_config.json').write_text(json.dumps(asdict(self.cfg), indent=2))
 
     def _trainable_parameters(self) -> list[torch.nn.Parameter]:
         """Freeze every top-level module not in cfg.train_only (when it is set)."""
@@ -272,31 +233,36 @@ class Trainer:
 
     def run(self) -> None:
         cfg = self.cfg
-        per_rank = cfg.batch_size // cfg.processes
         if self.cache is not None:  # pre-rendered: read here, both cores on the network
             stream, workers = self.cache, 0
         else:
             stream = SyntheticStream(cfg.sample, start_index=self.step * cfg.batch_size,
-                                     base_seed=cfg.seed * 1_000_003 + RANK_SEED_STRIDE * self.rank)
+                                     base_seed=cfg.seed * 1_000_003)
             workers = cfg.workers
-        loader = DataLoader(stream, batch_size=per_rank, num_workers=workers,
+        loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=workers,
                             persistent_workers=workers > 0)
         batches = iter(loader)
-        real_batches = iter(DataLoader(self.real, batch_size=per_rank)) \
+        real_batches = iter(DataLoader(self.real, batch_size=cfg.batch_size)) \
             if self.real is not None else None
-        val = validation_set(cfg.sample) if self.lead else []
-        log_file, writer = self._open_log() if self.lead else (None, None)
-        if self.lead:
-            ranks = f', {cfg.processes} data-parallel processes' if cfg.processes > 1 else ''
-            print(f'model {cfg.profile}: {count_parameters(self.model)} parameters, device '
-                  f'{self.device}{ranks}, starting at step {self.step}', flush=True)
+        val = validation_set(cfg.sample)
+        log_path = self.run_dir / 'log.csv'
+        new_log = not log_path.is_file()
+        fields = LOG_FIELDS + VAL_FIELDS
+        if not new_log:  # append in the columns the log already has (older logs have fewer)
+            with log_path.open(newline='') as f:
+                fields = tuple(next(csv.reader(f), fields))
+        log_file = log_path.open('a', newline='')
+        writer = csv.DictWriter(log_file, fieldnames=fields, extrasaction='ignore')
+        if new_log:
+            writer.writeheader()
+        print(f'model {cfg.profile}: {count_parameters(self.model)} parameters, device '
+              f'{self.device}, starting at step {self.step}', flush=True)
         t_start, cpu_start = time.time(), time.process_time()
         last_ckpt = t_start
         self.model.train()
         # The bar counts the budget that ends the run: CPU seconds when one is set, else wall.
         bar = tqdm(total=int((cfg.cpu_minutes or cfg.minutes) * 60), unit='s',
-                   desc='train (CPU s)' if cfg.cpu_minutes else 'train', mininterval=10,
-                   disable=not self.lead)
+                   desc='train (CPU s)' if cfg.cpu_minutes else 'train', mininterval=10)
         amp = self.device.type == 'cuda' and cfg.amp
         try:
             while True:
@@ -306,8 +272,7 @@ class Trainer:
                 batch = next(real_batches if real else batches)
                 t0 = time.time()
                 cpu_out = 0 < cfg.cpu_minutes * 60 < time.process_time() - cpu_start
-                if self._all_stop(t0 - t_start > cfg.minutes * 60 or cpu_out
-                                  or self.step >= cfg.max_steps or self.stop_requested):
+                if t0 - t_start > cfg.minutes * 60 or self.step >= cfg.max_steps or cpu_out:
                     break
                 batch = batch_to(batch, self.device, cfg.channels_last)
                 mode = 'refine' if self.rng.random() < cfg.refine_fraction else 'full'
@@ -315,7 +280,7 @@ class Trainer:
                 for g in self.opt.param_groups:
                     g['lr'] = lr
                 with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=amp):
-                    out = self.net(batch, mode, cfg.iters)
+                    out = forward_mode(self.model, batch, mode, cfg.iters)
                 loss, terms = orstereo_loss(out, batch['disp'], batch['valid'],
                                             batch['occluded'], self.loss_weights)
                 self.opt.zero_grad(set_to_none=True)
@@ -329,8 +294,6 @@ class Trainer:
                 row = {'step': self.step, 'time': round(self.seconds, 1),
                        'mode': f'{mode}-real' if real else mode,
                        'lr': lr, 'grad_norm': float(gn), **terms}
-                if not self.lead:
-                    continue
                 if self.step % cfg.validate_every == 0:
                     row.update(validate(self.model, val, self.device, cfg.iters))
                     tqdm.write(f'step {self.step}: ' + ', '.join(
@@ -346,31 +309,7 @@ class Trainer:
                     last_ckpt = time.time()
         finally:
             self.loop_seconds = time.time() - t_start  # wall time, loader waits included
+            log_file.close()
             bar.close()
-            if self.lead:
-                log_file.close()
-                self.save()
-                print(f'saved step {self.step} to {self.model_path}', flush=True)
-
-    def _open_log(self) -> tuple[Any, csv.DictWriter]:
-        """log.csv for appending, in the columns it already has (older logs have fewer)."""
-        log_path = self.run_dir / 'log.csv'
-        new_log = not log_path.is_file()
-        fields = LOG_FIELDS + VAL_FIELDS
-        if not new_log:
-            with log_path.open(newline='') as f:
-                fields = tuple(next(csv.reader(f), fields))
-        log_file = log_path.open('a', newline='')
-        writer = csv.DictWriter(log_file, fieldnames=fields, extrasaction='ignore')
-        if new_log:
-            writer.writeheader()
-        return log_file, writer
-
-    def _all_stop(self, stop: bool) -> bool:
-        """True when this rank or any other wants to stop (every rank breaks at the same
-        step, so that none waits on a collective the others left)."""
-        if self.cfg.processes == 1:
-            return stop
-        flag = torch.tensor([float(stop)])
-        torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
-        return bool(flag.item())
+            self.save()
+            print(f'saved step {self.step} to {self.model_path}', flush=True)

@@ -7,8 +7,7 @@ Each arm runs in a child process, since the OpenMP wait policy is fixed when tor
   convolutions, OpenMP's default wait policy (threads spin);
 - + passive wait: OMP_WAIT_POLICY=PASSIVE (what `orstereo_ros.train` now sets);
 - + channels_last: NHWC 2-D convolutions as well;
-- + cache: samples read from a pre-rendered cache (training.cache) in the training process;
-- after: two data-parallel processes of one thread each (training.parallel).
+- after: samples read from a pre-rendered cache (training.cache) in the training process.
 Prints, per arm, wall and CPU seconds per step (the child and its loader processes: CPU
 time is what a busy machine distorts least), steps, samples and pixels per CPU-hour, and the
 ratio to the first arm (Markdown). The arms live in training.throughput_arms.
@@ -30,10 +29,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--rounds', type=int, default=2)
     p.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
     p.add_argument('--no-channels-last', action='store_true', help=argparse.SUPPRESS)
-    p.add_argument('--processes', type=int, default=1, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.child:
-        child(a.run_dir, a.cache, a.minutes, not a.no_channels_last, a.processes)
+        child(a.run_dir, a.cache, a.minutes, not a.no_channels_last)
         return
     if not a.cache:
         p.error('--cache DIR is required (python -m orstereo_ros.training.cache --from-run '

@@ -16,24 +16,17 @@ ARMS: dict[str, dict[str, object]] = {
                                                          cache=False),
     '+ passive OpenMP wait': dict(passive=True, channels_last=False, cache=False),
     '+ channels_last': dict(passive=True, channels_last=True, cache=False),
-    '+ pre-rendered cache, no loader process': dict(passive=True, channels_last=True,
-                                                   cache=True),
-    'after: + 2 data-parallel processes x 1 thread': dict(passive=True, channels_last=True,
-                                                         cache=True, processes=2),
+    'after: + pre-rendered cache, no loader process': dict(passive=True, channels_last=True,
+                                                          cache=True),
 }
 
 
-def child(run_dir: str, cache: str, minutes: float, channels_last: bool,
-          processes: int = 1) -> None:
-    """One arm, in this (child) process: train from run_dir's weights, print JSON. With
-    processes > 1, data-parallel ranks of 1 thread (their start-up counts in the wall time)."""
-    import time
+def child(run_dir: str, cache: str, minutes: float, channels_last: bool) -> None:
+    """One arm, in this (child) process: train from run_dir's weights, print JSON."""
     from dataclasses import replace
 
-    from orstereo_ros.model.checkpoint import read_checkpoint
     from orstereo_ros.training.data import SampleConfig
     from orstereo_ros.training.loop import TrainConfig, Trainer
-    from orstereo_ros.training.parallel import train_data_parallel
 
     saved = json.loads((Path(run_dir) / 'train_config.json').read_text())
     with tempfile.TemporaryDirectory() as tmp:
@@ -45,33 +38,24 @@ def child(run_dir: str, cache: str, minutes: float, channels_last: bool,
                           validate_every=10**9, checkpoint_minutes=10**6, device='cpu',
                           minutes=minutes, workers=1)
         cfg = replace(cfg, channels_last=channels_last, cache_dir=cache)
-        if processes > 1:
-            cfg = replace(cfg, processes=processes, threads=1)
-            t0 = time.time()
-            train_data_parallel(cfg)
-            wall = time.time() - t0
-            steps = int(read_checkpoint(Path(tmp) / 'last.safetensors')[2]['step'])
-        else:
-            trainer = Trainer(cfg)
-            trainer.run()
-            steps, wall = trainer.step, trainer.loop_seconds
+        trainer = Trainer(cfg)
+        trainer.run()
         sample = cfg.sample
-        print(json.dumps({'steps': steps, 'wall': wall,
+        print(json.dumps({'steps': trainer.step, 'wall': trainer.loop_seconds,
                           'pixels': cfg.batch_size * sample.height * sample.width,
                           'batch': cfg.batch_size}))
 
 
 def run_arm(run_dir: str, cache: str, minutes: float, passive: bool, channels_last: bool,
-            use_cache: bool, processes: int = 1) -> dict[str, float]:
-    """Run one arm in a child process; its CPU time comes from the reaped child's rusage
-    (its loader process and data-parallel ranks included: they are reaped by it)."""
+            use_cache: bool) -> dict[str, float]:
+    """Run one arm in a child process; its CPU time comes from the reaped child's rusage."""
     env = {k: v for k, v in os.environ.items() if k != 'OMP_WAIT_POLICY'}
     if passive:
         env['OMP_WAIT_POLICY'] = 'PASSIVE'
     before = os.times()
     out = subprocess.run([sys.executable, '-m', 'orstereo_ros.training.throughput', '--child',
                           '--run-dir', run_dir, '--cache', cache if use_cache else '',
-                          '--minutes', str(minutes), '--processes', str(processes)]
+                          '--minutes', str(minutes)]
                          + ([] if channels_last else ['--no-channels-last']),
                          env=env, check=True, capture_output=True, text=True).stdout
     after = os.times()
@@ -88,8 +72,7 @@ def compare(run_dir: str, cache: str, minutes: float, rounds: int) -> None:
     for r in range(rounds):
         for name, arm in ARMS.items():
             res = run_arm(run_dir, cache, minutes, bool(arm['passive']),
-                          bool(arm['channels_last']), bool(arm['cache']),
-                          int(arm.get('processes', 1)))
+                          bool(arm['channels_last']), bool(arm['cache']))
             for k in totals[name]:
                 totals[name][k] += res[k]
             info = res
