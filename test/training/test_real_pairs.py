@@ -35,6 +35,15 @@ def _save_pair(folder, seed=5, height=128, width=192, max_disparity=30.0):
     return pair
 
 
+def _save_gt_scene(folder, pair):
+    """The pair as a Middlebury 2014 scene with its GT (an evaluation scene)."""
+    folder.mkdir()
+    for name, image in (('im0.png', pair.left), ('im1.png', pair.right)):
+        cv2.imwrite(str(folder / name), image)
+    write_pfm(folder / 'disp0GT.pfm', pair.disp_left)
+    return folder
+
+
 @pytest.fixture(scope='module')
 def pair_dir(tmp_path_factory):
     folder = tmp_path_factory.mktemp('real') / 'pair'
@@ -67,11 +76,7 @@ def test_a_pair_is_labelled_at_every_width_that_holds_a_crop(pair_dir):
 
 def test_scenes_with_gt_and_pairs_too_small_for_a_crop_are_refused(tmp_path, pair_dir):
     folder, pair = pair_dir
-    gt_scene = tmp_path / 'with_gt'
-    gt_scene.mkdir()
-    for name, image in (('im0.png', pair.left), ('im1.png', pair.right)):
-        cv2.imwrite(str(gt_scene / name), image)
-    write_pfm(gt_scene / 'disp0GT.pfm', pair.disp_left)
+    gt_scene = _save_gt_scene(tmp_path / 'with_gt', pair)
     with pytest.raises(InputError, match='ground truth'):
         build_pool([gt_scene], CROP)
     with pytest.raises(InputError, match='crop'):
@@ -118,12 +123,7 @@ def test_training_mixes_real_steps_in_at_the_set_fraction(tmp_path, pair_dir):
 def test_train_cli_refuses_a_scene_with_gt_as_a_real_pair(tmp_path, capsys, pair_dir):
     from orstereo_ros.train import main
 
-    _, pair = pair_dir
-    gt_scene = tmp_path / 'with_gt'
-    gt_scene.mkdir()
-    for name, image in (('im0.png', pair.left), ('im1.png', pair.right)):
-        cv2.imwrite(str(gt_scene / name), image)
-    write_pfm(gt_scene / 'disp0GT.pfm', pair.disp_left)
+    gt_scene = _save_gt_scene(tmp_path / 'with_gt', pair_dir[1])
     with pytest.raises(SystemExit) as exc:
         main(['--run-dir', str(tmp_path / 'run'), '--minutes', '0.01', '--real-fraction',
               '0.5', '--real-pairs', str(gt_scene)])
