@@ -4,21 +4,18 @@ A real-domain progress check that needs no GT and never touches the evaluation s
 network's phase 1 (BDE + BME + RRU + NLR on the whole pair) against the SGBM matches that
 training.real_pairs would take as labels, on pairs never trained on. It measures agreement
 with SGBM, not accuracy: SGBM's own errors on labelled pixels count against the network.
-Checkpoints are still chosen on rendered validation only.
-
-    python -m orstereo_ros.training.proxy_agreement runs/orstereo_small/last.safetensors
+Checkpoints are still chosen on rendered validation only. Command line:
+`python -m orstereo_ros.training.report WEIGHTS --held-out`.
 """
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
 from orstereo_ros.training.datasets import load_scene
 from orstereo_ros.training.real_pairs import SHARED_DATA, label_range, proxy_labels
@@ -26,6 +23,11 @@ from orstereo_ros.training.real_pairs import SHARED_DATA, label_range, proxy_lab
 # ETH3D two-view pairs (research-use licence): measured here, never trained on.
 HELD_OUT_PAIRS = ('eth3d_two_view_noGT/delivery_area_1l', 'eth3d_two_view_noGT/electro_1l',
                   'eth3d_two_view_noGT/playground_1l')
+
+
+def default_held_out_pairs() -> list[str]:
+    """HELD_OUT_PAIRS as paths under ../shared/data beside the repository."""
+    return [str(SHARED_DATA / p) for p in HELD_OUT_PAIRS]
 
 Predictor = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -60,26 +62,3 @@ def agreement(predict: Predictor, paths: Sequence[str | Path]) -> list[dict[str,
                      'bad2': float(100 * np.mean(error > 2.0)),
                      'labelled': float(100 * labelled.mean())})
     return rows
-
-
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('weights', nargs='+', help='checkpoints (.safetensors)')
-    p.add_argument('--pairs', nargs='+', default=[str(SHARED_DATA / q) for q in HELD_OUT_PAIRS],
-                   help='held-out GT-free pairs (default: three ETH3D two-view pairs)')
-    p.add_argument('--iters', type=int, default=4, help='RRU iterations')
-    a = p.parse_args(argv)
-    print('| weights | step | ' + ' | '.join(Path(q).name for q in a.pairs) + ' | mean |')
-    print('|---|---:|' + '---:|' * (len(a.pairs) + 1))
-    for weights in a.weights:
-        model, info = load_checkpoint(weights)
-        rows = agreement(network_alone(model, a.iters), a.pairs)
-        cells = [f"{r['epe']:.2f} / {r['bad2']:.1f}" for r in rows]
-        mean = f"{np.mean([r['epe'] for r in rows]):.2f} / {np.mean([r['bad2'] for r in rows]):.1f}"
-        print(f"| {weights} | {info.get('step', '')} | " + ' | '.join(cells) + f' | {mean} |')
-    print('\nEPE px / bad-2 % against SGBM proxy labels (network alone, phase 1)')
-
-
-if __name__ == '__main__':
-    main()

@@ -1,73 +1,24 @@
-"""What a checkpoint does, on rendered validation only: the three jobs the network has.
+"""A table of what checkpoints do, chosen on rendered validation only:
+`python -m orstereo_ros.training.report WEIGHTS... [--held-out]`.
 
-- Network alone: phase 1 on the whole pair (the paper's phase 1, `--initializer network`).
-- Refine from GT: refine mode started at the GT disparity and occlusion; a refiner that makes
-  small, precise corrections keeps it near 0 px, one that cannot adds error here.
-- Phase 2 in miniature: phase 1 on the pair downsized by 2, upsampled, then refine mode at
-  full size, as phase 2 refines an upsampled phase 1; the ratio refined / start is what the
-  phase-2 bar (at most 0.85 at 4K) asks of the real thing.
-
-Non-occluded EPE px / bad-2 % over a fixed rendered validation set (data.validation_set with
-the recipe of the checkpoint's run). Checkpoints are chosen on this, never on real scenes.
-
-    python -m orstereo_ros.training.report runs/orstereo_small/last.safetensors
+Per checkpoint: the network alone, refine mode from the GT, and phase 2 in miniature
+(training.checkpoint_scores), non-occluded EPE px / bad-2 % on the rendered validation of
+the checkpoint's run; with --held-out also the network alone against SGBM's proxy labels on
+held-out GT-free real pairs (training.proxy_agreement; agreement, not accuracy).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from orstereo_ros.model.checkpoint import load_checkpoint
-from orstereo_ros.model.orstereo import ORStereo
-from orstereo_ros.model.warp import warp_by_disparity
-from orstereo_ros.training.data import SampleConfig, validation_set
-
-COLUMNS = ('network alone', 'refine from GT', 'phase 2 x2: start', 'phase 2 x2: refined')
-
-
-def _score(disparity: torch.Tensor, sample: dict[str, torch.Tensor]) -> tuple[float, float]:
-    noc = (sample['valid'] & ~sample['occluded'])[0].numpy()
-    error = np.abs(disparity[0, 0].numpy() - sample['disp'][0].numpy())[noc]
-    return float(error.mean()), float(100 * np.mean(error > 2.0))
-
-
-@torch.no_grad()
-def checkpoint_scores(model: ORStereo, samples: Sequence[dict[str, torch.Tensor]],
-                      iters: int = 4) -> dict[str, tuple[float, float]]:
-    """Mean (EPE, bad-2 %) per COLUMNS entry over `samples` (data.make_sample layout, sides
-    multiples of 64 for the x2 phase 2)."""
-    model.eval()
-    rows: dict[str, list[tuple[float, float]]] = {c: [] for c in COLUMNS}
-    for s in samples:
-        left, right = s['left'][None], s['right'][None]
-        gt, occluded = s['disp'][None], s['occluded'][None].float()
-        rows['network alone'].append(_score(model(left, right, iters=iters).disparity, s))
-        from_gt = model.refine(left, warp_by_disparity(right, gt)[0], gt, occluded, iters=iters)
-        rows['refine from GT'].append(_score(from_gt.disparity, s))
-        phase1 = model(F.avg_pool2d(left, 2), F.avg_pool2d(right, 2), iters=iters)
-        start = F.interpolate(phase1.disparity, size=gt.shape[-2:], mode='bilinear',
-                              align_corners=False) * 2.0
-        occ = F.interpolate(phase1.occlusion_prob, size=gt.shape[-2:], mode='bilinear',
-                            align_corners=False)
-        refined = model.refine(left, warp_by_disparity(right, start)[0], start, occ, iters=iters)
-        rows['phase 2 x2: start'].append(_score(start, s))
-        rows['phase 2 x2: refined'].append(_score(refined.disparity, s))
-    return {c: tuple(float(v) for v in np.mean(r, axis=0)) for c, r in rows.items()}
-
-
-def run_sample_config(run_dir: Path) -> SampleConfig:
-    """The sample recipe of a run (its train_config.json), else the default."""
-    path = run_dir / 'train_config.json'
-    if path.is_file():
-        return SampleConfig(**json.loads(path.read_text())['sample'])
-    return SampleConfig()
+from orstereo_ros.training.checkpoint_scores import COLUMNS, checkpoint_scores, run_sample_config
+from orstereo_ros.training.data import validation_set
+from orstereo_ros.training.proxy_agreement import agreement, default_held_out_pairs, network_alone
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -77,21 +28,29 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--validation-from', metavar='RUN_DIR',
                    help="the validation recipe of this run (default: each checkpoint's run)")
     p.add_argument('--count', type=int, default=8, help='validation pairs')
+    p.add_argument('--held-out', nargs='*', metavar='SCENE',
+                   help='add the agreement on these GT-free pairs (none named: three ETH3D)')
     p.add_argument('--iters', type=int, default=4, help='RRU iterations')
     p.add_argument('--threads', type=int, default=1)
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    print('| weights | step | ' + ' | '.join(COLUMNS) + ' | phase 2 ratio |')
-    print('|---|---:|' + '---:|' * (len(COLUMNS) + 1))
+    held_out = None if a.held_out is None else (a.held_out or default_held_out_pairs())
+    extra = ['held-out agreement'] if held_out else []
+    print('| weights | step | ' + ' | '.join([*COLUMNS, 'phase 2 ratio', *extra]) + ' |')
+    print('|---|---:|' + '---:|' * (len(COLUMNS) + 1 + len(extra)))
     for weights in a.weights:
-        cfg = run_sample_config(Path(a.validation_from or Path(weights).parent))
         model, info = load_checkpoint(weights)
+        cfg = run_sample_config(Path(a.validation_from or Path(weights).parent))
         scores = checkpoint_scores(model, validation_set(cfg, a.count), a.iters)
-        ratio = scores['phase 2 x2: refined'][0] / scores['phase 2 x2: start'][0]
         cells = [f'{e:.2f} / {b:.1f}' for e, b in scores.values()]
-        print(f"| {weights} | {info.get('step', '')} | " + ' | '.join(cells)
-              + f' | {ratio:.3f} |')
-    print('\nNon-occluded EPE px / bad-2 % on rendered validation')
+        cells.append(f"{scores['phase 2 x2: refined'][0] / scores['phase 2 x2: start'][0]:.3f}")
+        if held_out:
+            rows = agreement(network_alone(model, a.iters), held_out)
+            cells.append(f"{np.mean([r['epe'] for r in rows]):.2f} / "
+                         f"{np.mean([r['bad2'] for r in rows]):.1f}")
+        print(f"| {weights} | {info.get('step', '')} | " + ' | '.join(cells) + ' |')
+    print('\nNon-occluded EPE px / bad-2 % on rendered validation'
+          + ('; held-out: the network alone against SGBM proxy labels' if held_out else ''))
 
 
 if __name__ == '__main__':

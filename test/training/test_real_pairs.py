@@ -145,16 +145,22 @@ def test_agreement_scores_a_predictor_against_the_proxy_labels_only(pair_dir):
     assert row['epe'] == pytest.approx(3.0) and row['bad2'] == 100.0
 
 
-def test_agreement_cli_prints_a_row_per_checkpoint(tmp_path, pair_dir, capsys):
+def test_report_adds_the_held_out_agreement_per_checkpoint(tmp_path, pair_dir, capsys):
     from orstereo_ros.model.checkpoint import save_checkpoint
     from orstereo_ros.model.orstereo import build_model
-    from orstereo_ros.training.proxy_agreement import main
+    from orstereo_ros.training.report import main
 
     folder, _ = pair_dir
     torch.manual_seed(0)
     save_checkpoint(tmp_path / 'w.safetensors', build_model('small'), {'step': 7})
-    main([str(tmp_path / 'w.safetensors'), '--pairs', str(folder), '--iters', '1'])
+    (tmp_path / 'train_config.json').write_text(
+        '{"sample": {"height": 64, "width": 128, "max_disparity": 24}}')
+    main([str(tmp_path / 'w.safetensors'), '--count', '1', '--iters', '1',
+          '--held-out', str(folder)])
     out = capsys.readouterr().out
+    assert 'held-out agreement' in out.splitlines()[0]
     row = next(line for line in out.splitlines() if 'w.safetensors' in line)
-    epe = float(row.split('|')[3].split('/')[0])
-    assert '| 7 |' in row and np.isfinite(epe) and epe > 0
+    cells = [c.strip() for c in row.split('|')[1:-1]]
+    epe, bad2 = (float(x) for x in cells[-1].split('/'))
+    assert cells[1] == '7' and len(cells) == 8 and np.isfinite(epe) and epe > 0
+    assert 0 <= bad2 <= 100

@@ -1,5 +1,5 @@
-"""The rendered-validation report of a checkpoint: its numbers for a refiner that is exactly
-the identity, and the command line."""
+"""The report of a checkpoint: its rendered-validation numbers for a refiner that is exactly
+the identity, and the command line (with the held-out agreement)."""
 
 import numpy as np
 import pytest
@@ -7,8 +7,9 @@ import torch
 
 from orstereo_ros.model.checkpoint import save_checkpoint
 from orstereo_ros.model.orstereo import build_model
+from orstereo_ros.training.checkpoint_scores import checkpoint_scores
 from orstereo_ros.training.data import SampleConfig, validation_set
-from orstereo_ros.training.report import checkpoint_scores, main
+from orstereo_ros.training.report import main
 
 CFG = SampleConfig(height=64, width=128, max_disparity=24)
 

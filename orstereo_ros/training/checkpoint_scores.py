@@ -1,0 +1,67 @@
+"""What a checkpoint does on rendered validation: the three jobs the network has.
+
+- Network alone: phase 1 on the whole pair (the paper's phase 1, `--initializer network`).
+- Refine from GT: refine mode started at the GT disparity and occlusion; a refiner that makes
+  small, precise corrections keeps it near 0 px, one that cannot adds error here.
+- Phase 2 in miniature: phase 1 on the pair downsized by 2, upsampled, then refine mode at
+  full size, as phase 2 refines an upsampled phase 1; the ratio refined / start is what the
+  phase-2 bar (at most 0.85 at 4K) asks of the real thing.
+
+Non-occluded EPE px / bad-2 % over a fixed rendered validation set (data.validation_set with
+the recipe of the checkpoint's run). Checkpoints are chosen on this, never on real scenes.
+Command line: `python -m orstereo_ros.training.report WEIGHTS...`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from orstereo_ros.model.orstereo import ORStereo
+from orstereo_ros.model.warp import warp_by_disparity
+from orstereo_ros.training.data import SampleConfig
+
+COLUMNS = ('network alone', 'refine from GT', 'phase 2 x2: start', 'phase 2 x2: refined')
+
+
+def _score(disparity: torch.Tensor, sample: dict[str, torch.Tensor]) -> tuple[float, float]:
+    noc = (sample['valid'] & ~sample['occluded'])[0].numpy()
+    error = np.abs(disparity[0, 0].numpy() - sample['disp'][0].numpy())[noc]
+    return float(error.mean()), float(100 * np.mean(error > 2.0))
+
+
+@torch.no_grad()
+def checkpoint_scores(model: ORStereo, samples: Sequence[dict[str, torch.Tensor]],
+                      iters: int = 4) -> dict[str, tuple[float, float]]:
+    """Mean (EPE, bad-2 %) per COLUMNS entry over `samples` (data.make_sample layout, sides
+    multiples of 64 for the x2 phase 2)."""
+    model.eval()
+    rows: dict[str, list[tuple[float, float]]] = {c: [] for c in COLUMNS}
+    for s in samples:
+        left, right = s['left'][None], s['right'][None]
+        gt, occluded = s['disp'][None], s['occluded'][None].float()
+        rows['network alone'].append(_score(model(left, right, iters=iters).disparity, s))
+        from_gt = model.refine(left, warp_by_disparity(right, gt)[0], gt, occluded, iters=iters)
+        rows['refine from GT'].append(_score(from_gt.disparity, s))
+        phase1 = model(F.avg_pool2d(left, 2), F.avg_pool2d(right, 2), iters=iters)
+        start = F.interpolate(phase1.disparity, size=gt.shape[-2:], mode='bilinear',
+                              align_corners=False) * 2.0
+        occ = F.interpolate(phase1.occlusion_prob, size=gt.shape[-2:], mode='bilinear',
+                            align_corners=False)
+        refined = model.refine(left, warp_by_disparity(right, start)[0], start, occ, iters=iters)
+        rows['phase 2 x2: start'].append(_score(start, s))
+        rows['phase 2 x2: refined'].append(_score(refined.disparity, s))
+    return {c: tuple(float(v) for v in np.mean(r, axis=0)) for c, r in rows.items()}
+
+
+def run_sample_config(run_dir: Path) -> SampleConfig:
+    """The sample recipe of a run (its train_config.json), else the default."""
+    path = run_dir / 'train_config.json'
+    if path.is_file():
+        return SampleConfig(**json.loads(path.read_text())['sample'])
+    return SampleConfig()
