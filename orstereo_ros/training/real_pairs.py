@@ -90,11 +90,14 @@ def build_pool(paths: Sequence[str | Path], cfg: SampleConfig,
     when it is narrower than all of them) whose copy holds a crop (cfg.height x cfg.width).
 
     Raises:
-        InputError: a path is not a stereo pair, ships GT (an evaluation scene), or gives no
-            copy large enough for a crop.
+        InputError: a path is missing or not a stereo pair, ships GT (an evaluation scene), or
+            gives no copy large enough for a crop.
     """
     pool: list[ProxyLabelledPair] = []
     for path in map(Path, paths):
+        if not path.exists():
+            raise InputError(f'real pair {path} does not exist (train --real-fraction 0 trains '
+                             'on rendered scenes only)')
         if has_ground_truth(path):
             raise InputError(f'{path} ships ground truth: evaluation scenes are never '
                              'trained on, not even through proxy labels')

@@ -81,8 +81,11 @@ def test_scenes_with_gt_and_pairs_too_small_for_a_crop_are_refused(tmp_path, pai
         build_pool([gt_scene], CROP)
     with pytest.raises(InputError, match='crop'):
         build_pool([folder], SampleConfig(height=256, width=320), widths=(192,))
-    with pytest.raises(InputError, match='not a recognised'):
+    with pytest.raises(InputError, match='does not exist.*--real-fraction 0'):
         build_pool([tmp_path / 'missing'], CROP)
+    (tmp_path / 'empty').mkdir()
+    with pytest.raises(InputError, match='not a recognised'):
+        build_pool([tmp_path / 'empty'], CROP)
 
 
 def test_a_real_sample_has_the_layout_of_a_rendered_one_and_labels_only_where_sgbm_is_sure(
