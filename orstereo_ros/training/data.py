@@ -145,6 +145,16 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: float, fa
     return d.astype(np.float32), o
 
 
+def image_tensor(x: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 -> (3, H, W) float in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).float() / 255.0
+
+
+def channel_tensor(x: np.ndarray) -> torch.Tensor:
+    """(H, W) array -> (1, H, W) tensor of its dtype."""
+    return torch.from_numpy(np.ascontiguousarray(x))[None]
+
+
 def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor] | None:
     """Render one pair and its refine-mode inputs; tensors (C, H, W). None when the pair
     fails cfg.max_sgbm_bad2."""
@@ -171,12 +181,7 @@ def make_sample(seed: int, cfg: SampleConfig) -> dict[str, torch.Tensor] | None:
         d_init, o_init = degraded_disparity(pair.disp_left, pair.occlusion, rng)
     warped = warp_image_np(pair.right, d_init)
 
-    def img(x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).float() / 255.0
-
-    def chan(x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x))[None]
-
+    img, chan = image_tensor, channel_tensor
     return {'left': img(pair.left), 'right': img(pair.right), 'warped': img(warped),
             'disp': chan(pair.disp_left.astype(np.float32)), 'valid': chan(pair.valid),
             'occluded': chan(pair.occlusion), 'd_init': chan(d_init.astype(np.float32)),

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
+from orstereo_ros.training.data import image_tensor
 from orstereo_ros.training.datasets import load_scene
 from orstereo_ros.training.real_pairs import SHARED_DATA, label_range, proxy_labels
 
@@ -37,11 +38,8 @@ def network_alone(model: ORStereo, iters: int = 4) -> Predictor:
     model.eval()
 
     def predict(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        def tensor(x: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(x.transpose(2, 0, 1).copy()).float()[None] / 255.0
-
         with torch.no_grad():
-            out = model(tensor(left), tensor(right), iters=iters)
+            out = model(image_tensor(left)[None], image_tensor(right)[None], iters=iters)
         return out.disparity[0, 0].numpy()
 
     return predict

@@ -24,7 +24,13 @@ from torch.utils.data import IterableDataset
 
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.errors import InputError
-from orstereo_ros.training.data import SampleConfig, sgbm_disparity, warp_image_np
+from orstereo_ros.training.data import (
+    SampleConfig,
+    channel_tensor,
+    image_tensor,
+    sgbm_disparity,
+    warp_image_np,
+)
 from orstereo_ros.training.datasets import has_ground_truth, load_scene
 
 SHARED_DATA = Path(__file__).resolve().parents[3] / 'shared' / 'data'
@@ -118,14 +124,6 @@ def build_pool(paths: Sequence[str | Path], cfg: SampleConfig,
     return pool
 
 
-def _image(x: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).float() / 255.0
-
-
-def _channel(x: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x))[None]
-
-
 def real_sample(pool: Sequence[ProxyLabelledPair], rng: np.random.Generator,
                 cfg: SampleConfig) -> dict[str, torch.Tensor]:
     """A random crop of a random labelled pair (half flipped upside down), with the keys of
@@ -141,12 +139,12 @@ def real_sample(pool: Sequence[ProxyLabelledPair], rng: np.random.Generator,
         crop = [a[::-1] for a in crop]
     left, right, disparity, labelled = (np.ascontiguousarray(a) for a in crop)
     d_init, o_init = sgbm_disparity(left, right, cfg.max_disparity, int(rng.choice([2, 4])))
-    return {'left': _image(left), 'right': _image(right),
-            'warped': _image(warp_image_np(right, d_init)),
-            'disp': _channel(np.where(labelled, disparity, 0.0).astype(np.float32)),
-            'valid': _channel(labelled), 'occluded': _channel(np.zeros_like(labelled)),
-            'd_init': _channel(d_init.astype(np.float32)),
-            'o_init': _channel(o_init.astype(np.float32))}
+    return {'left': image_tensor(left), 'right': image_tensor(right),
+            'warped': image_tensor(warp_image_np(right, d_init)),
+            'disp': channel_tensor(np.where(labelled, disparity, 0.0).astype(np.float32)),
+            'valid': channel_tensor(labelled), 'occluded': channel_tensor(np.zeros_like(labelled)),
+            'd_init': channel_tensor(d_init.astype(np.float32)),
+            'o_init': channel_tensor(o_init.astype(np.float32))}
 
 
 class RealPairStream(IterableDataset):
