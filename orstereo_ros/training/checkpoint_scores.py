@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from orstereo_ros.model.orstereo import ORStereo
 from orstereo_ros.model.warp import warp_by_disparity
 from orstereo_ros.training.data import SampleConfig
+from orstereo_ros.training.loop import upsampled_phase1
 
 COLUMNS = ('network alone', 'refine from GT', 'phase 2 x2: start', 'phase 2 x2: refined')
 
@@ -48,11 +48,7 @@ def checkpoint_scores(model: ORStereo, samples: Sequence[dict[str, torch.Tensor]
         rows['network alone'].append(_score(model(left, right, iters=iters).disparity, s))
         from_gt = model.refine(left, warp_by_disparity(right, gt)[0], gt, occluded, iters=iters)
         rows['refine from GT'].append(_score(from_gt.disparity, s))
-        phase1 = model(F.avg_pool2d(left, 2), F.avg_pool2d(right, 2), iters=iters)
-        start = F.interpolate(phase1.disparity, size=gt.shape[-2:], mode='bilinear',
-                              align_corners=False) * 2.0
-        occ = F.interpolate(phase1.occlusion_prob, size=gt.shape[-2:], mode='bilinear',
-                            align_corners=False)
+        start, occ = upsampled_phase1(model, left, right, iters, factor=2)
         refined = model.refine(left, warp_by_disparity(right, start)[0], start, occ, iters=iters)
         rows['phase 2 x2: start'].append(_score(start, s))
         rows['phase 2 x2: refined'].append(_score(refined.disparity, s))

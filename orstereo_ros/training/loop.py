@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 try:
@@ -40,7 +41,8 @@ from orstereo_ros.model.checkpoint import (
     save_checkpoint,
 )
 from orstereo_ros.model.config import get_profile
-from orstereo_ros.model.orstereo import ORStereo, build_model, count_parameters
+from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo, build_model, count_parameters
+from orstereo_ros.model.warp import resize_disparity, warp_by_disparity
 from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation_set
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
 from orstereo_ros.training.real_pairs import RealPairStream, build_pool, default_real_pairs
@@ -49,6 +51,7 @@ from orstereo_ros.training.sample_cache import CachedStream
 LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'gate', 'epe',
               'grad_norm')
 VAL_FIELDS = ('val-full-epe', 'val-refine-epe', 'val-init-epe')
+SELF_START_FACTOR = 2  # a self-started refine step refines phase 1 of the pair at 1/2 size
 
 
 @dataclass
@@ -84,11 +87,36 @@ class TrainConfig:
     cache_dir: str = ''  # read pre-rendered samples from here (training.cache), no workers
     real_fraction: float = 0.0  # share of steps on real pairs with SGBM proxy labels
     real_pairs: tuple[str, ...] = ()  # their scene paths (empty: real_pairs.default_real_pairs)
+    self_start_fraction: float = 0.0  # refine steps started from the model's own half-size phase 1
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.real_fraction <= 1.0:
-            raise ValueError(f'real_fraction must be in [0, 1], got {self.real_fraction}')
+        for name in ('real_fraction', 'self_start_fraction'):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f'{name} must be in [0, 1], got {getattr(self, name)}')
+        side = SELF_START_FACTOR * SIZE_MULTIPLE
+        if self.self_start_fraction > 0 and (self.sample.height % side or self.sample.width % side):
+            raise ValueError(f'self_start_fraction needs crop sides that are multiples of {side}, '
+                             f'got {self.sample.height}x{self.sample.width}')
+
+
+@torch.no_grad()
+def upsampled_phase1(model: ORStereo, left: torch.Tensor, right: torch.Tensor, iters: int,
+                     factor: int = SELF_START_FACTOR) -> tuple[torch.Tensor, torch.Tensor]:
+    """Phase 1 on the pair downsized by `factor`, upsampled to full size: the (disparity,
+    occlusion probability) that phase 2 refines, in miniature."""
+    phase1 = model(F.avg_pool2d(left, factor), F.avg_pool2d(right, factor), iters=iters)
+    size = tuple(left.shape[-2:])
+    occ = F.interpolate(phase1.occlusion_prob, size=size, mode='bilinear', align_corners=False)
+    return resize_disparity(phase1.disparity, size), occ
+
+
+def self_started(model: ORStereo, batch: dict[str, torch.Tensor], iters: int
+                 ) -> dict[str, torch.Tensor]:
+    """The batch with its refine start replaced by the model's own upsampled phase 1."""
+    start, occ = upsampled_phase1(model, batch['left'], batch['right'], iters)
+    return {**batch, 'd_init': start, 'o_init': occ,
+            'warped': warp_by_disparity(batch['right'], start)[0]}
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -127,6 +155,7 @@ def forward_mode(model: ORStereo, batch: dict[str, torch.Tensor], mode: str, ite
     """Run phase 1 ('full') or the refine mode on a batch."""
     if mode == 'full':
         return model(batch['left'], batch['right'], iters=iters)
+    # 'refine', 'refine-self': refine mode
     return model.refine(batch['left'], batch['warped'], batch['d_init'], batch['o_init'],
                         iters=iters)
 
@@ -276,6 +305,10 @@ class Trainer:
                     break
                 batch = batch_to(batch, self.device, cfg.channels_last)
                 mode = 'refine' if self.rng.random() < cfg.refine_fraction else 'full'
+                # Drawn only when on, so runs without self-starts keep their random sequence.
+                if mode == 'refine' and cfg.self_start_fraction > 0 \
+                        and self.rng.random() < cfg.self_start_fraction:
+                    batch, mode = self_started(self.model, batch, cfg.iters), 'refine-self'
                 lr = lr_at(self.step, cfg)
                 for g in self.opt.param_groups:
                     g['lr'] = lr
@@ -301,7 +334,7 @@ class Trainer:
                 writer.writerow(row)
                 bar.n = int(time.process_time() - cpu_start if cfg.cpu_minutes
                             else time.time() - t_start)
-                bar.set_postfix(step=self.step, epe=f'{terms["epe"]:.2f}', mode=mode[0])
+                bar.set_postfix(step=self.step, epe=f'{terms["epe"]:.2f}', mode=mode)
                 bar.update(0)
                 if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
                     log_file.flush()

@@ -8,7 +8,15 @@ import torch
 
 from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.training.data import SampleConfig
-from orstereo_ros.training.loop import LOG_FIELDS, TrainConfig, Trainer, lr_at
+from orstereo_ros.training.data import make_sample
+from orstereo_ros.training.loop import (
+    LOG_FIELDS,
+    TrainConfig,
+    Trainer,
+    lr_at,
+    self_started,
+    upsampled_phase1,
+)
 
 
 def _cfg(run_dir, max_steps, **changes):
@@ -94,6 +102,33 @@ def test_a_new_run_can_start_from_another_checkpoints_weights(tmp_path):
     trainer.run()
     after = load_checkpoint(tmp_path / 'run' / 'last.safetensors')[0].state_dict()
     assert all(torch.equal(after[k], old[k]) for k in after if not k.startswith('nlr.'))
+
+
+def test_self_started_steps_refine_the_models_own_upsampled_phase_1(tmp_path):
+    sample = SampleConfig(height=64, width=128, max_disparity=24)
+    trainer = Trainer(_cfg(tmp_path, 3, sample=sample, refine_fraction=1.0,
+                           self_start_fraction=1.0))
+    batch = {k: v[None] for k, v in make_sample(3, sample).items()}
+    with torch.no_grad():
+        half = trainer.model(batch['left'][..., ::2, ::2], batch['right'][..., ::2, ::2], iters=2)
+    start, occ = upsampled_phase1(trainer.model, batch['left'], batch['right'], iters=2)
+    assert start.shape == occ.shape == batch['disp'].shape
+    # Full-size pixels: twice the half-size disparity (up to the pooling's difference).
+    assert abs(float(start.mean()) / float(half.disparity.mean()) - 2.0) < 0.2
+    started = self_started(trainer.model, batch, iters=2)
+    assert torch.equal(started['d_init'], start) and torch.equal(started['o_init'], occ)
+    assert not torch.equal(started['warped'], batch['warped'])
+    assert torch.equal(started['disp'], batch['disp'])  # the targets stay
+    trainer.run()
+    with (tmp_path / 'log.csv').open() as f:
+        assert [r['mode'] for r in csv.DictReader(f)] == ['refine-self'] * 3
+
+
+def test_self_starts_need_crop_sides_the_half_size_phase_1_can_take(tmp_path):
+    with pytest.raises(ValueError, match='multiples of 64'):
+        _cfg(tmp_path, 1, self_start_fraction=0.5)  # 64x96
+    with pytest.raises(ValueError, match='self_start_fraction must be in'):
+        _cfg(tmp_path, 1, self_start_fraction=1.5)
 
 
 def test_train_only_rejects_unknown_modules(tmp_path):
