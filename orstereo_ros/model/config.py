@@ -35,6 +35,9 @@ class ModelConfig:
         nlr_gated: the NLR also predicts where D0 is wrong, a gate g in (0, 1), and applies
             D = D0 + g R_D (ours, after "Detect, Replace, Refine", Gidaris & Komodakis 2017);
             the gate is trained to flag pixels of D0 more than 1 px off.
+        nlr_cost_radius: with nlr_photometric, the NLR also sees a full-resolution cost of
+            its left features against the warped right features at whole-pixel shifts
+            -r..r of D0 (ours: the RRU matches at 1/2 resolution and coarser only; 0: off).
     """
 
     fe_channels: tuple[int, int, int, int, int] = (8, 16, 24, 48, 64)
@@ -53,6 +56,7 @@ class ModelConfig:
     nlr_eps: float = 1e-6
     nlr_photometric: bool = False
     nlr_gated: bool = False
+    nlr_cost_radius: int = 0
 
     def __post_init__(self) -> None:
         if len(self.fe_channels) != 5 or min(self.fe_channels) < 1:
@@ -74,6 +78,9 @@ class ModelConfig:
                               f'{self.rru_level}), got {self.corr_levels}')
         if self.corr_radius < 1:
             raise ConfigError(f'corr_radius must be >= 1, got {self.corr_radius}')
+        if self.nlr_cost_radius < 0 or (self.nlr_cost_radius and not self.nlr_photometric):
+            raise ConfigError('nlr_cost_radius must be >= 0, and needs nlr_photometric; got '
+                              f'{self.nlr_cost_radius} (nlr_photometric={self.nlr_photometric})')
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (tuples as lists), for checkpoints."""

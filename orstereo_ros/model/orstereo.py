@@ -89,7 +89,8 @@ class ORStereo(nn.Module):
         self.rru = RecurrentResidualUpdater(corr_channels, config.hidden_dim, config.context_dim,
                                             config.motion_dim, upsample_factor=2 ** rl)
         self.nlr = NormalizedLocalRefinement(config.nlr_channels, config.nlr_eps,
-                                             config.nlr_photometric, config.nlr_gated)
+                                             config.nlr_photometric, config.nlr_gated,
+                                             config.nlr_cost_radius)
 
     @staticmethod
     def _check(*images: torch.Tensor) -> None:

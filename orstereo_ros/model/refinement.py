@@ -29,21 +29,35 @@ def discontinuity_weight(d_bar: torch.Tensor) -> torch.Tensor:
     return 1.0 + (local_max - local_min)
 
 
+def shifted_cost(left_features: torch.Tensor, warped_features: torch.Tensor, radius: int
+                 ) -> torch.Tensor:
+    """(B, 2r+1, H, W) correlation of left features with the warped right features shifted
+    by k = -r..r whole pixels, i.e. sampled at disparity D0 + k (zero padding outside)."""
+    c, w = left_features.shape[1], left_features.shape[-1]
+    padded = F.pad(warped_features, (radius, radius))
+    # warped(x - k) sits at column x - k + r of the padded map.
+    return torch.cat([(left_features * padded[..., radius - k:radius - k + w]).sum(1, True)
+                      for k in range(-radius, radius + 1)], dim=1) / c ** 0.5
+
+
 class NormalizedLocalRefinement(nn.Module):
     """(left image, D0, occlusion prob[, right image warped by D0]) at level 0 -> (D, R_D,
     gate logits or None), D = D0 + R_D. With `photometric`, G also sees the warped right
-    image through the same feature layers, so it can tell where D0 does not match. With
-    `gated`, G also predicts where D0 is wrong, g = sigmoid(gate logits), and R_D = g Q(R̄)."""
+    image through the same feature layers, so it can tell where D0 does not match; with
+    `cost_radius` r > 0 also their full-resolution cost at D0 - r..D0 + r. With `gated`, G
+    also predicts where D0 is wrong, g = sigmoid(gate logits), and R_D = g Q(R̄)."""
 
     def __init__(self, channels: int, eps: float, photometric: bool = False,
-                 gated: bool = False) -> None:
+                 gated: bool = False, cost_radius: int = 0) -> None:
         super().__init__()
         c = channels
         self.eps = eps
         self.photometric = photometric
         self.gated = gated
+        self.cost_radius = cost_radius
         self.features = nn.Sequential(conv(3, c), conv(c, c))  # F^Re, its own left features
-        self.enc0 = conv((2 * c if photometric else c) + 2, c)
+        cost = 2 * cost_radius + 1 if cost_radius else 0
+        self.enc0 = conv((2 * c if photometric else c) + cost + 2, c)
         self.enc1 = nn.Sequential(conv(c, 2 * c, stride=2), conv(2 * c, 2 * c))
         self.enc2 = nn.Sequential(conv(2 * c, 2 * c, stride=2), conv(2 * c, 2 * c))
         self.dec1 = conv(4 * c, 2 * c)
@@ -57,11 +71,15 @@ class NormalizedLocalRefinement(nn.Module):
                 warped_right: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         d_bar, _, s = normalize_disparity(d0, self.eps)
-        inputs = [self.features(left - 0.5), d_bar, occ_prob]
+        left_features = self.features(left - 0.5)
+        inputs = [left_features, d_bar, occ_prob]
         if self.photometric:
             if warped_right is None:
                 raise ValueError('a photometric NLR needs the right image warped by D0')
-            inputs.insert(1, self.features(warped_right - 0.5))
+            warped_features = self.features(warped_right - 0.5)
+            inputs.insert(1, warped_features)
+            if self.cost_radius:
+                inputs.insert(2, shifted_cost(left_features, warped_features, self.cost_radius))
         x0 = self.enc0(torch.cat(inputs, dim=1))
         x1 = self.enc1(x0)
         x2 = self.enc2(x1)

@@ -8,7 +8,7 @@ from orstereo_ros.errors import InputError
 from orstereo_ros.model.config import MODEL_PROFILES, ModelConfig
 from orstereo_ros.model.correlation import correlation_1d
 from orstereo_ros.model.orstereo import build_model, count_parameters
-from orstereo_ros.model.refinement import NormalizedLocalRefinement
+from orstereo_ros.model.refinement import NormalizedLocalRefinement, shifted_cost
 from orstereo_ros.model.update import (
     apply_disparity_residual,
     apply_occlusion_residual,
@@ -109,6 +109,30 @@ def test_correlation_peaks_at_the_true_shift():
     corr = correlation_1d(left, right, radius=4)  # warped = right (zero estimate)
     taps = corr[..., 8:24].mean(dim=(0, 2, 3))
     assert int(taps.argmax()) - 4 == 3
+
+
+def test_nlr_cost_peaks_at_the_correction_to_d0():
+    torch.manual_seed(2)
+    left = torch.randn(1, 8, 4, 32)
+    for correction in (-2, 1, 3):
+        # The right image warped by D0 = true disparity - correction: warped(x) = left(x + c).
+        warped = torch.roll(left, shifts=-correction, dims=-1)
+        cost = shifted_cost(left, warped, radius=3)
+        assert cost.shape == (1, 7, 4, 32)
+        taps = cost[..., 8:24].mean(dim=(0, 2, 3))
+        assert int(taps.argmax()) - 3 == correction
+
+
+def test_nlr_with_a_cost_window_runs_in_the_model_and_starts_as_the_identity():
+    with pytest.raises(ValueError, match='needs nlr_photometric'):
+        ModelConfig(nlr_cost_radius=2)
+    model = build_model(ModelConfig(nlr_photometric=True, nlr_gated=True, nlr_cost_radius=2))
+    assert model.nlr.enc0[0].in_channels == 2 * 16 + 5 + 2
+    left, warped = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
+    d_init = torch.full((1, 1, 64, 96), 7.0)
+    with torch.no_grad():
+        out = model.refine(left, warped, d_init, torch.zeros(1, 1, 64, 96), iters=2)
+    assert torch.equal(out.disparity, out.disparity_rru)  # zero-initialised head
 
 
 def test_convex_upsampling_of_a_constant_doubles_it():
