@@ -162,9 +162,11 @@ def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         trainer.run()
     except KeyboardInterrupt:
         print('stopped by signal; checkpoint saved', flush=True)
+    finally:  # a caller in the same process (a test, a notebook) gets its handlers back
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -2,13 +2,13 @@
 
 import csv
 import json
+import signal
 
 import pytest
 import torch
 
 from orstereo_ros.model.checkpoint import load_checkpoint
-from orstereo_ros.training.data import SampleConfig
-from orstereo_ros.training.data import make_sample
+from orstereo_ros.training.data import SampleConfig, make_sample
 from orstereo_ros.training.loop import (
     LOG_FIELDS,
     TrainConfig,
@@ -160,8 +160,11 @@ def test_train_cli_resumes_with_the_saved_recipe_unless_overridden(tmp_path, cap
     from orstereo_ros.train import main
 
     small = SMALL_CLI
+    handlers = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     main(['--run-dir', str(tmp_path), '--max-steps', '2', '--sgbm-init-fraction', '0.25',
           '--photometric', 'mild', *small])
+    # The run's stop-and-save handlers are gone once it returns.
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == handlers
     main(['--run-dir', str(tmp_path), '--max-steps', '3', '--device', 'cpu', '--workers', '0',
           '--threads', '1'])  # the crop, batch and mix come from train_config.json
     saved = json.loads((tmp_path / 'train_config.json').read_text())
