@@ -25,6 +25,7 @@ from orstereo_ros.engine.onnx_export import (
 from orstereo_ros.engine.result import to_rgb_float
 from orstereo_ros.errors import ConfigError
 from orstereo_ros.model.checkpoint import read_checkpoint, save_checkpoint
+from orstereo_ros.model.config import ModelConfig
 from orstereo_ros.model.orstereo import build_model
 from orstereo_ros.training.datasets import read_rgb
 
@@ -110,7 +111,8 @@ def test_the_shipped_models_were_exported_from_the_shipped_weights():
             f'{DEFAULT_ONNX_DIR / name} was exported from other weights than {weights} '
             f'(sha256 {info.weights_sha256[:12]} != {sha[:12]}): re-export with {redo}')
         assert info.weights_file == weights.name
-        assert info.model_config == config.to_dict()
+        # Read as a checkpoint's config is: fields added since the export take their defaults.
+        assert ModelConfig.from_dict(info.model_config) == config
         assert info.shapes == 'dynamic' and info.iterations == 4 and info.opset >= 17
         assert info.settings == {'phase1_iterations': 4, 'phase2_iterations': 4,
                                  'patch_size': 512, 'phase1_width': 1024}
