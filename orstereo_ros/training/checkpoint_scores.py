@@ -8,8 +8,9 @@
   phase-2 bar (at most 0.85 at 4K) asks of the real thing.
 
 Non-occluded EPE px / bad-2 % over a fixed rendered validation set (data.validation_set with
-the recipe of the checkpoint's run). Checkpoints are chosen on this, never on real scenes.
-Command line: `python -m orstereo_ros.training.report WEIGHTS...`.
+the recipe of the checkpoint's run), and the occlusion IoU of the network alone (occlusion
+probability above 0.5 against the GT occlusion). Checkpoints are chosen on this, never on
+real scenes. Command line: `python -m orstereo_ros.training.report WEIGHTS...`.
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from orstereo_ros.metrics import occlusion_iou
 from orstereo_ros.model.orstereo import ORStereo
 from orstereo_ros.model.warp import warp_by_disparity
 from orstereo_ros.training.data import SampleConfig
 from orstereo_ros.training.loop import upsampled_phase1
 
 COLUMNS = ('network alone', 'refine from GT', 'phase 2 x2: start', 'phase 2 x2: refined')
+OCCLUSION_COLUMN = 'network alone: occlusion IoU'
 
 
 def _score(disparity: torch.Tensor, sample: dict[str, torch.Tensor]) -> tuple[float, float]:
@@ -37,22 +40,26 @@ def _score(disparity: torch.Tensor, sample: dict[str, torch.Tensor]) -> tuple[fl
 
 @torch.no_grad()
 def checkpoint_scores(model: ORStereo, samples: Sequence[dict[str, torch.Tensor]],
-                      iters: int = 4) -> dict[str, tuple[float, float]]:
-    """Mean (EPE, bad-2 %) per COLUMNS entry over `samples` (data.make_sample layout, sides
-    multiples of 64 for the x2 phase 2)."""
+                      iters: int = 4) -> dict[str, tuple[float, ...]]:
+    """Mean (EPE, bad-2 %) per COLUMNS entry and (IoU,) for OCCLUSION_COLUMN over `samples`
+    (data.make_sample layout, sides multiples of 64 for the x2 phase 2)."""
     model.eval()
-    rows: dict[str, list[tuple[float, float]]] = {c: [] for c in COLUMNS}
+    rows: dict[str, list[tuple[float, ...]]] = {c: [] for c in (*COLUMNS, OCCLUSION_COLUMN)}
     for s in samples:
         left, right = s['left'][None], s['right'][None]
         gt, occluded = s['disp'][None], s['occluded'][None].float()
-        rows['network alone'].append(_score(model(left, right, iters=iters).disparity, s))
+        alone = model(left, right, iters=iters)
+        rows['network alone'].append(_score(alone.disparity, s))
+        rows[OCCLUSION_COLUMN].append((occlusion_iou(
+            alone.occlusion_prob[0, 0].numpy() > 0.5, s['occluded'][0].numpy(),
+            s['valid'][0].numpy()),))
         from_gt = model.refine(left, warp_by_disparity(right, gt)[0], gt, occluded, iters=iters)
         rows['refine from GT'].append(_score(from_gt.disparity, s))
         start, occ = upsampled_phase1(model, left, right, iters, factor=2)
         refined = model.refine(left, warp_by_disparity(right, start)[0], start, occ, iters=iters)
         rows['phase 2 x2: start'].append(_score(start, s))
         rows['phase 2 x2: refined'].append(_score(refined.disparity, s))
-    return {c: tuple(float(v) for v in np.mean(r, axis=0)) for c, r in rows.items()}
+    return {c: tuple(float(v) for v in np.nanmean(r, axis=0)) for c, r in rows.items()}
 
 
 def run_sample_config(run_dir: Path) -> SampleConfig:

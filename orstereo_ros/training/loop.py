@@ -215,6 +215,7 @@ class Trainer:
         self.loss_weights = LossWeights(occluded_d=cfg.occluded_weight,
                                         final_l1=cfg.final_l1, keep=cfg.keep_weight,
                                         keep_threshold=cfg.keep_threshold)
+        self.real_loss_weights = self.loss_weights.without_occlusion()
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if self.state_path.is_file() and self.step:
             try:
@@ -315,7 +316,8 @@ class Trainer:
                 with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=amp):
                     out = forward_mode(self.model, batch, mode, cfg.iters)
                 loss, terms = orstereo_loss(out, batch['disp'], batch['valid'],
-                                            batch['occluded'], self.loss_weights)
+                                            batch['occluded'], self.real_loss_weights if real
+                                            else self.loss_weights)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 gn = torch.nn.utils.clip_grad_norm_(self.params, 1.0)

@@ -8,7 +8,7 @@ that is already close.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -34,6 +34,12 @@ class LossWeights:
     gate_threshold: float = 1.0  # px: D0 further than this from GT is wrong
     keep: float = 1.0  # weight in the D term of pixels where D0 is right (ours: do no harm)
     keep_threshold: float = 1.0  # px: D0 within this of GT is right, for `keep`
+
+    def without_occlusion(self) -> LossWeights:
+        """These weights with the occlusion terms (O, O1) off: for samples whose labels are
+        not occlusion labels (real pairs: every labelled pixel is visible by construction, so
+        their "visible everywhere" would teach the occlusion head a false prior)."""
+        return replace(self, o=0.0, o1=0.0)
 
     def __post_init__(self) -> None:
         for name in ('occluded_d', 'keep', 'gate'):

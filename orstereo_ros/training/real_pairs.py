@@ -4,7 +4,9 @@ Proxy-label self-training (Tonioni et al., "Unsupervised Adaptation for Deep Ste
 2017): OpenCV SGBM's left-right consistent, unique matches on real photographs are the
 disparity labels; every other pixel is left out of the loss. The network learns real
 textures, lighting and sensor noise, which the renderer lacks. Labelled pixels are never
-occluded (they passed the left-right check), so the occlusion terms see "visible" there only.
+occluded (they passed the left-right check), so these samples carry no occlusion labels: the
+training loop leaves the occlusion terms out on them (LossWeights.without_occlusion; with
+them in, the network's occlusion prediction collapsed, log "Session 11").
 
 A pair is labelled at several widths (a crop of a narrower copy holds more of the scene and
 smaller disparities). Scenes that ship GT are refused: those are the evaluation set.

@@ -3,8 +3,9 @@
 
 Per checkpoint: the network alone, refine mode from the GT, and phase 2 in miniature
 (training.checkpoint_scores), non-occluded EPE px / bad-2 % on the rendered validation of
-the checkpoint's run; with --held-out also the network alone against SGBM's proxy labels on
-held-out GT-free real pairs (training.proxy_agreement; agreement, not accuracy).
+the checkpoint's run, and the network alone's occlusion IoU; with --held-out also the
+network alone against SGBM's proxy labels on held-out GT-free real pairs
+(training.proxy_agreement; agreement, not accuracy).
 """
 
 from __future__ import annotations
@@ -16,7 +17,12 @@ import numpy as np
 import torch
 
 from orstereo_ros.model.checkpoint import load_checkpoint
-from orstereo_ros.training.checkpoint_scores import COLUMNS, checkpoint_scores, run_sample_config
+from orstereo_ros.training.checkpoint_scores import (
+    COLUMNS,
+    OCCLUSION_COLUMN,
+    checkpoint_scores,
+    run_sample_config,
+)
 from orstereo_ros.training.data import validation_set
 from orstereo_ros.training.proxy_agreement import agreement, default_held_out_pairs, network_alone
 
@@ -36,14 +42,16 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(a.threads)
     held_out = None if a.held_out is None else (a.held_out or default_held_out_pairs())
     extra = ['held-out agreement'] if held_out else []
-    print('| weights | step | ' + ' | '.join([*COLUMNS, 'phase 2 ratio', *extra]) + ' |')
-    print('|---|---:|' + '---:|' * (len(COLUMNS) + 1 + len(extra)))
+    columns = [*COLUMNS, 'phase 2 ratio', 'occlusion IoU (network alone)', *extra]
+    print('| weights | step | ' + ' | '.join(columns) + ' |')
+    print('|---|---:|' + '---:|' * len(columns))
     for weights in a.weights:
         model, info = load_checkpoint(weights)
         cfg = run_sample_config(Path(a.validation_from or Path(weights).parent))
         scores = checkpoint_scores(model, validation_set(cfg, a.count), a.iters)
-        cells = [f'{e:.2f} / {b:.1f}' for e, b in scores.values()]
+        cells = [f'{scores[c][0]:.2f} / {scores[c][1]:.1f}' for c in COLUMNS]
         cells.append(f"{scores['phase 2 x2: refined'][0] / scores['phase 2 x2: start'][0]:.3f}")
+        cells.append(f'{scores[OCCLUSION_COLUMN][0]:.3f}')
         if held_out:
             rows = agreement(network_alone(model, a.iters), held_out)
             cells.append(f"{np.mean([r['epe'] for r in rows]):.2f} / "

@@ -112,3 +112,18 @@ def test_keep_threshold_sets_which_pixels_the_estimate_has_right():
     assert d[1] == pytest.approx(2.0 * 3.0 * 0.5)  # left half weighs 3 like the rest
     with pytest.raises(ValueError, match='keep_threshold'):
         LossWeights(keep_threshold=0.0)
+
+
+def test_without_occlusion_leaves_the_occlusion_head_without_gradient():
+    gt = torch.full((1, 1, 8, 8), 10.0)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    pred = (gt + 1.0).requires_grad_()
+    out = _refine_output(pred)
+    out.o1_iterations[0].requires_grad_()
+    weights = LossWeights(d=3.0).without_occlusion()
+    assert (weights.o, weights.o1, weights.d) == (0.0, 0.0, 3.0)
+    loss, terms = orstereo_loss(out, gt, valid, torch.zeros_like(valid), weights)
+    loss.backward()
+    assert terms['o1'] == 0.0 and terms['d'] > 0
+    assert float(out.o1_iterations[0].grad.abs().sum()) == 0.0
+    assert float(pred.grad.abs().sum()) > 0

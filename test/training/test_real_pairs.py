@@ -119,6 +119,9 @@ def test_training_mixes_real_steps_in_at_the_set_fraction(tmp_path, pair_dir):
         rows = list(csv.DictReader(f))
     assert len(rows) == 4 and all(r['mode'].endswith('-real') for r in rows)
     assert all(np.isfinite(float(r['total'])) for r in rows)
+    # no occlusion labels on real pairs: the occlusion terms are off, the disparity ones on
+    assert all(float(r['o1']) == 0.0 and float(r['d1']) > 0 for r in rows)
+    assert all(float(r['o']) == 0.0 for r in rows if r['mode'] == 'full-real')
     with pytest.raises(ValueError, match='real_fraction'):
         TrainConfig(real_fraction=1.5)
 
@@ -165,5 +168,5 @@ def test_report_adds_the_held_out_agreement_per_checkpoint(tmp_path, pair_dir, c
     row = next(line for line in out.splitlines() if 'w.safetensors' in line)
     cells = [c.strip() for c in row.split('|')[1:-1]]
     epe, bad2 = (float(x) for x in cells[-1].split('/'))
-    assert cells[1] == '7' and len(cells) == 8 and np.isfinite(epe) and epe > 0
+    assert cells[1] == '7' and len(cells) == 9 and np.isfinite(epe) and epe > 0
     assert 0 <= bad2 <= 100

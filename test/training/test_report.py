@@ -7,7 +7,7 @@ import torch
 
 from orstereo_ros.model.checkpoint import save_checkpoint
 from orstereo_ros.model.orstereo import build_model
-from orstereo_ros.training.checkpoint_scores import checkpoint_scores
+from orstereo_ros.training.checkpoint_scores import OCCLUSION_COLUMN, checkpoint_scores
 from orstereo_ros.training.data import SampleConfig, validation_set
 from orstereo_ros.training.report import main
 
@@ -30,6 +30,7 @@ def test_an_identity_refiner_keeps_gt_exactly_and_phase_2_changes_nothing():
     start, refined = scores['phase 2 x2: start'], scores['phase 2 x2: refined']
     assert start[0] > 0 and refined == pytest.approx(start, abs=1e-4)
     assert np.isfinite(scores['network alone'][0])
+    assert 0.0 <= scores[OCCLUSION_COLUMN][0] <= 1.0
 
 
 def test_report_prints_one_row_per_checkpoint(tmp_path, capsys):
@@ -39,4 +40,5 @@ def test_report_prints_one_row_per_checkpoint(tmp_path, capsys):
     main([str(tmp_path / 'w.safetensors'), '--count', '1', '--iters', '1'])
     row = next(line for line in capsys.readouterr().out.splitlines() if 'w.safetensors' in line)
     cells = [c.strip() for c in row.split('|')[1:-1]]
-    assert cells[1] == '12' and cells[3] == '0.00 / 0.0' and cells[-1] == '1.000'
+    assert cells[1] == '12' and cells[3] == '0.00 / 0.0' and cells[-2] == '1.000'
+    assert 0.0 <= float(cells[-1]) <= 1.0  # the network alone's occlusion IoU
