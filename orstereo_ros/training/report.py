@@ -19,6 +19,7 @@ import torch
 from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.training.checkpoint_scores import (
     COLUMNS,
+    INITIALIZERS,
     OCCLUSION_COLUMN,
     checkpoint_scores,
     run_sample_config,
@@ -37,6 +38,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument('--held-out', nargs='*', metavar='SCENE',
                    help='add the agreement on these GT-free pairs (none named: three ETH3D)')
     p.add_argument('--iters', type=int, default=4, help='RRU iterations')
+    p.add_argument('--initializer', choices=INITIALIZERS, default='network',
+                   help="phase 1 of the miniature phase 2: the network's own, or SGBM refined "
+                        '(the default pipeline)')
     p.add_argument('--threads', type=int, default=1)
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -48,7 +52,8 @@ def main(argv: list[str] | None = None) -> None:
     for weights in a.weights:
         model, info = load_checkpoint(weights)
         cfg = run_sample_config(Path(a.validation_from or Path(weights).parent))
-        scores = checkpoint_scores(model, validation_set(cfg, a.count), a.iters)
+        scores = checkpoint_scores(model, validation_set(cfg, a.count), a.iters,
+                                   a.initializer)
         cells = [f'{scores[c][0]:.2f} / {scores[c][1]:.1f}' for c in COLUMNS]
         cells.append(f"{scores['phase 2 x2: refined'][0] / scores['phase 2 x2: start'][0]:.3f}")
         cells.append(f'{scores[OCCLUSION_COLUMN][0]:.3f}')
@@ -57,7 +62,9 @@ def main(argv: list[str] | None = None) -> None:
             cells.append(f"{np.mean([r['epe'] for r in rows]):.2f} / "
                          f"{np.mean([r['bad2'] for r in rows]):.1f}")
         print(f"| {weights} | {info.get('step', '')} | " + ' | '.join(cells) + ' |')
-    print('\nNon-occluded EPE px / bad-2 % on rendered validation'
+    print('\nNon-occluded EPE px / bad-2 % on rendered validation; phase 1 of phase 2 x2: '
+          + ('SGBM refined by the network (the default pipeline)' if a.initializer == 'sgbm'
+             else "the network's own") + ', on the pair at half size'
           + ('; held-out: the network alone against SGBM proxy labels' if held_out else ''))
 
 

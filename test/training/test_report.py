@@ -42,3 +42,24 @@ def test_report_prints_one_row_per_checkpoint(tmp_path, capsys):
     cells = [c.strip() for c in row.split('|')[1:-1]]
     assert cells[1] == '12' and cells[3] == '0.00 / 0.0' and cells[-2] == '1.000'
     assert 0.0 <= float(cells[-1]) <= 1.0  # the network alone's occlusion IoU
+
+
+def test_the_sgbm_miniature_refines_sgbm_on_the_half_size_pair():
+    from orstereo_ros.model.warp import resize_disparity
+    from orstereo_ros.training.checkpoint_scores import sgbm_phase1
+    from orstereo_ros.training.data import sgbm_disparity
+
+    (sample,) = validation_set(CFG, 1)
+    left, right = sample['left'][None], sample['right'][None]
+    top = float(sample['disp'].max())
+    start, occ = sgbm_phase1(_identity_refiner(), left, right, 2, top)
+    # with an identity refiner, phase 1 is SGBM on the half-size pair, upsampled x2
+    half = [(torch.nn.functional.avg_pool2d(x, 2)[0].permute(1, 2, 0).numpy() * 255).round()
+            .astype(np.uint8) for x in (left, right)]
+    d_half = torch.from_numpy(sgbm_disparity(*half, max_disparity=top / 2)[0])[None, None]
+    torch.testing.assert_close(start, resize_disparity(d_half, (64, 128)), atol=1e-4, rtol=0)
+    assert start.shape == occ.shape == (1, 1, 64, 128)
+    scores = checkpoint_scores(_identity_refiner(), [sample], iters=2, initializer='sgbm')
+    assert scores['phase 2 x2: refined'] == pytest.approx(scores['phase 2 x2: start'], abs=1e-4)
+    with pytest.raises(ValueError, match='initializer'):
+        checkpoint_scores(_identity_refiner(), [sample], initializer='bm')
