@@ -27,6 +27,7 @@ from orstereo_ros.synth.photometric import PHOTOMETRIC_PRESETS  # noqa: E402
 from orstereo_ros.synth.render import SCENE_PRESETS  # noqa: E402
 from orstereo_ros.training.data import SampleConfig  # noqa: E402
 from orstereo_ros.training.loop import TrainConfig, Trainer  # noqa: E402
+from orstereo_ros.training.losses import KEEP_FROM  # noqa: E402
 
 # Settings of one invocation or one machine: never taken from a saved run.
 NOT_RESUMED = frozenset({'run_dir', 'minutes', 'cpu_minutes', 'device', 'threads', 'workers',
@@ -96,11 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--final-l1', action=argparse.BooleanOptionalAction, default=d.final_l1,
                    help='L1 instead of smooth-L1 on the final disparity (EPE is an L1 metric)')
     p.add_argument('--keep-weight', type=float, default=d.keep_weight,
-                   help='weight, in the final-disparity loss, of pixels where the estimate '
-                        'before the NLR is within --keep-threshold of GT (above 1: do no harm)')
+                   help='weight of pixels where the estimate named by --keep-from is within '
+                        '--keep-threshold of GT (above 1: do no harm)')
     p.add_argument('--keep-threshold', type=float, default=d.keep_threshold,
-                   help='px: the estimate before the NLR counts as right within this of GT '
+                   help='px: that estimate counts as right within this of GT '
                         '(2: every pixel that passes the bad-2 test)')
+    p.add_argument('--keep-from', default=d.keep_from, choices=KEEP_FROM,
+                   help='what --keep-weight protects: rru, the estimate before the NLR (the '
+                        'final-disparity loss only), or start, the refine-mode initial estimate '
+                        '(the RRU losses too: the whole refiner does no harm)')
     p.add_argument('--train-only', nargs='+', default=list(d.train_only), metavar='MODULE',
                    help='train only these modules (fe, bde, bme, context, rru, nlr); '
                         'the rest stay frozen')
@@ -147,7 +152,7 @@ def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
                           model_overrides=dict(a.model_overrides),
                           refine_fraction=a.refine_fraction, occluded_weight=a.occluded_weight,
                           final_l1=a.final_l1, keep_weight=a.keep_weight,
-                          keep_threshold=a.keep_threshold,
+                          keep_threshold=a.keep_threshold, keep_from=a.keep_from,
                           train_only=tuple(a.train_only), init_from=a.init_from,
                           checkpoint_minutes=a.checkpoint_minutes, validate_every=a.validate_every,
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,

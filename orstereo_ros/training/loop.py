@@ -72,6 +72,7 @@ class TrainConfig:
     final_l1: bool = False  # L1 instead of smooth-L1 on the final disparity
     keep_weight: float = 1.0  # weight of pixels the initial estimate has right, final D term
     keep_threshold: float = 1.0  # px: the initial estimate within this of GT is right
+    keep_from: str = 'rru'  # what keep protects: 'rru' (the NLR's input) or 'start' (refine's)
     train_only: tuple[str, ...] = ()  # top-level modules to train (empty: all); rest frozen
     model_overrides: dict[str, Any] = field(default_factory=dict)  # ModelConfig fields
     init_from: str = ''  # a new run starts from this checkpoint's matching weights
@@ -214,7 +215,8 @@ class Trainer:
         self.params = self._trainable_parameters()
         self.loss_weights = LossWeights(occluded_d=cfg.occluded_weight,
                                         final_l1=cfg.final_l1, keep=cfg.keep_weight,
-                                        keep_threshold=cfg.keep_threshold)
+                                        keep_threshold=cfg.keep_threshold,
+                                        keep_from=cfg.keep_from)
         self.real_loss_weights = self.loss_weights.without_occlusion()
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if self.state_path.is_file() and self.step:
@@ -317,7 +319,8 @@ class Trainer:
                     out = forward_mode(self.model, batch, mode, cfg.iters)
                 loss, terms = orstereo_loss(out, batch['disp'], batch['valid'],
                                             batch['occluded'], self.real_loss_weights if real
-                                            else self.loss_weights)
+                                            else self.loss_weights,
+                                            d_start=None if mode == 'full' else batch['d_init'])
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 gn = torch.nn.utils.clip_grad_norm_(self.params, 1.0)

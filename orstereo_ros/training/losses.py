@@ -3,7 +3,8 @@ and, for a gated NLR (ours), cross-entropy of its gate against "D0 is over 1 px 
 
 Optionally (ours) the final D term is plain L1: EPE is an L1 metric, and smooth-L1 gives
 sub-pixel errors a gradient that shrinks with them, which matters when refining an estimate
-that is already close.
+that is already close. A keep weight (ours: do no harm) weighs the pixels an estimate already
+has right: the NLR's input (the D term), or the refinement's start (the D and D1 terms).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import torch.nn.functional as F
 
 from orstereo_ros.model.orstereo import ORStereoOutput
 from orstereo_ros.model.warp import downsample_disparity_gt
+
+KEEP_FROM = ('rru', 'start')
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,9 @@ class LossWeights:
     gate_threshold: float = 1.0  # px: D0 further than this from GT is wrong
     keep: float = 1.0  # weight in the D term of pixels where D0 is right (ours: do no harm)
     keep_threshold: float = 1.0  # px: D0 within this of GT is right, for `keep`
+    # What `keep` protects: 'rru', D0 (the NLR's input; the D term only), or 'start', the
+    # refinement's initial estimate (the D1 terms too: the whole refiner does no harm).
+    keep_from: str = 'rru'
 
     def without_occlusion(self) -> LossWeights:
         """These weights with the occlusion terms (O, O1) off: for samples whose labels are
@@ -48,6 +54,8 @@ class LossWeights:
         for name in ('gate_threshold', 'keep_threshold'):
             if getattr(self, name) <= 0:
                 raise ValueError(f'{name} must be > 0 px, got {getattr(self, name)}')
+        if self.keep_from not in KEEP_FROM:
+            raise ValueError(f'keep_from must be one of {KEEP_FROM}, got {self.keep_from!r}')
 
 
 def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
@@ -84,8 +92,17 @@ def _occlusion_weighted(valid: torch.Tensor, occluded: torch.Tensor, weight: flo
     return valid.float() * torch.where(occluded, weight, 1.0)
 
 
+def _keep_map(reference: torch.Tensor, disp_gt: torch.Tensor, weights: LossWeights
+              ) -> torch.Tensor:
+    """(B,1,H,W) per-pixel weight: `keep` where reference is within keep_threshold of GT,
+    else 1 (a NaN reference counts as wrong)."""
+    error = (reference.detach() - torch.nan_to_num(disp_gt)).abs()
+    return torch.where(error <= weights.keep_threshold, weights.keep, 1.0)
+
+
 def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tensor,
-                  occluded: torch.Tensor, weights: LossWeights = LossWeights()
+                  occluded: torch.Tensor, weights: LossWeights = LossWeights(),
+                  d_start: torch.Tensor | None = None
                   ) -> tuple[torch.Tensor, dict[str, float]]:
     """Eq. (3). Terms whose outputs are absent (D4, O in refine mode) are left out.
 
@@ -94,11 +111,15 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         disp_gt: (B,1,H,W) GT disparity, level-0 pixels (anything where ~valid).
         valid: (B,1,H,W) bool, GT defined.
         occluded: (B,1,H,W) bool, GT occlusion label (out-of-view counts as occluded).
+        d_start: (B,1,H,W) the refinement's initial estimate, level-0 pixels (refine mode;
+            None in phase 1): the reference of weights.keep_from 'start'.
 
     Returns:
         total loss and a dict of every term (floats), for the CSV log.
     """
     terms: dict[str, torch.Tensor] = {}
+    keep_start = _keep_map(d_start, disp_gt, weights) \
+        if weights.keep != 1.0 and weights.keep_from == 'start' and d_start is not None else None
     base = disp_gt.shape[-1] // out.d4.shape[-1] if out.d4 is not None else 16  # 16 or 8
     if out.d4 is not None:
         d4_t, v4 = downsample_disparity_gt(disp_gt, valid, base)
@@ -112,6 +133,8 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         d1_t, v1 = downsample_disparity_gt(disp_gt, valid, level)
         o1_t, ov1 = occlusion_target(occluded, valid, level)
         w1 = _occlusion_weighted(v1, o1_t, weights.occluded_d)
+        if keep_start is not None:  # a level pixel weighs its block's mean keep weight
+            w1 = w1 * F.avg_pool2d(keep_start, level)
         terms['d1'] = weights.d1 * sum(
             weights.gamma_d ** (n - i + 1) * masked_smooth_l1(d, d1_t, w1)
             for i, d in enumerate(out.d1_iterations, start=1))
@@ -122,8 +145,10 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
     d0_error = (out.disparity_rru.detach() - torch.nan_to_num(disp_gt)).abs()
     d0_wrong = d0_error > weights.gate_threshold
     d_weight = _occlusion_weighted(valid, occluded, weights.occluded_d)
-    if weights.keep != 1.0:  # pixels D0 already has right weigh `keep`
-        d_weight = d_weight * torch.where(d0_error > weights.keep_threshold, 1.0, weights.keep)
+    if keep_start is not None:  # pixels the start already has right weigh `keep`
+        d_weight = d_weight * keep_start
+    elif weights.keep != 1.0 and weights.keep_from == 'rru':  # ... or pixels D0 has right
+        d_weight = d_weight * _keep_map(out.disparity_rru, disp_gt, weights)
     terms['d'] = weights.d * masked_smooth_l1(out.disparity, disp_gt, d_weight,
                                               beta=0.0 if weights.final_l1 else 1.0)
     if out.nlr_gate_logits is not None:

@@ -144,7 +144,7 @@ SMALL_CLI = ['--height', '64', '--width', '96', '--max-disparity', '24', '--batc
 
 @pytest.mark.parametrize('bad', [['--train-only', 'decoder'], ['--near-gt-fraction', '0.9'],
                                  ['--photometric', 'harsh'], ['--keep-weight', '-1'],
-                                 ['--keep-threshold', '0']])
+                                 ['--keep-threshold', '0'], ['--keep-from', 'nlr']])
 def test_train_cli_reports_bad_settings_without_a_traceback(tmp_path, capsys, bad):
     from orstereo_ros.train import main
 
@@ -162,7 +162,8 @@ def test_train_cli_resumes_with_the_saved_recipe_unless_overridden(tmp_path, cap
     small = SMALL_CLI
     handlers = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     main(['--run-dir', str(tmp_path), '--max-steps', '2', '--sgbm-init-fraction', '0.25',
-          '--photometric', 'mild', *small])
+          '--photometric', 'mild', '--refine-fraction', '1', '--keep-weight', '4',
+          '--keep-from', 'start', *small])
     # The run's stop-and-save handlers are gone once it returns.
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == handlers
     main(['--run-dir', str(tmp_path), '--max-steps', '3', '--device', 'cpu', '--workers', '0',
@@ -171,6 +172,7 @@ def test_train_cli_resumes_with_the_saved_recipe_unless_overridden(tmp_path, cap
     assert saved['sample']['height'] == 64 and saved['sample']['sgbm_init_fraction'] == 0.25
     assert saved['sample']['photometric'] == 'mild' and saved['batch_size'] == 1
     assert saved['max_steps'] == 3 and 'saved recipe' in capsys.readouterr().out
+    assert (saved['keep_from'], saved['keep_weight']) == ('start', 4.0)
     assert load_checkpoint(tmp_path / 'last.safetensors')[1]['step'] == 3
     main(['--run-dir', str(tmp_path), '--max-steps', '4', '--photometric', 'none', *small])
     saved = json.loads((tmp_path / 'train_config.json').read_text())

@@ -114,6 +114,35 @@ def test_keep_threshold_sets_which_pixels_the_estimate_has_right():
         LossWeights(keep_threshold=0.0)
 
 
+def test_keep_from_start_protects_what_the_start_had_right_in_every_refiner_term():
+    gt = torch.zeros(1, 1, 8, 8)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    occluded = torch.zeros_like(valid)
+    start = gt.clone()
+    start[..., :, :4] = 6.0  # the refinement starts wrong on the left half, right on the right
+    pred = torch.zeros_like(gt)
+    pred[..., :, 4:] = 3.0  # the refiner fixes the left half and damages the right by 3 px
+    out = _refine_output(pred)
+    out.disparity_rru = torch.zeros_like(gt)  # D0 right everywhere: keep 'rru' sees no harm
+    weights = LossWeights(final_l1=True, keep=3.0, keep_from='start')
+    plain = orstereo_loss(out, gt, valid, occluded, LossWeights(final_l1=True))[1]
+    kept = orstereo_loss(out, gt, valid, occluded, weights, d_start=start)[1]
+    assert plain['d'] == pytest.approx(2.0 * 1.5)
+    assert kept['d'] == pytest.approx(2.0 * 3 * 3.0 * 32 / (32 + 3 * 32))  # a weighted mean
+    # The RRU term (level 1, whole 2x2 blocks on each half) is weighted the same way: the
+    # 8 damaged of its 16 pixels make 3 * 8 / (8 + 3 * 8) of the mean, not 8 / 16.
+    assert kept['d1'] == pytest.approx(plain['d1'] * 1.5)
+    # Without a start (phase 1) nothing is kept; with keep 'rru' nothing is (D0 was right).
+    no_start = orstereo_loss(out, gt, valid, occluded, weights)[1]
+    assert no_start['d'] == pytest.approx(plain['d']) and no_start['d1'] == pytest.approx(
+        plain['d1'])
+    rru = orstereo_loss(out, gt, valid, occluded, LossWeights(final_l1=True, keep=3.0),
+                        d_start=start)[1]
+    assert rru['d'] == pytest.approx(plain['d'])
+    with pytest.raises(ValueError, match='keep_from'):
+        LossWeights(keep_from='nlr')
+
+
 def test_without_occlusion_leaves_the_occlusion_head_without_gradient():
     gt = torch.full((1, 1, 8, 8), 10.0)
     valid = torch.ones_like(gt, dtype=torch.bool)
