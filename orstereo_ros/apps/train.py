@@ -132,6 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--self-start-fraction', type=float, default=d.self_start_fraction,
                    help="refine steps whose start is the model's own phase 1 on the pair at "
                         'half size, upsampled: phase 2 in miniature')
+    p.add_argument('--soft-fraction', type=float, default=d.soft_fraction,
+                   help='refine steps on a softened pair: both images downsized 1.5-4x and '
+                        'upsampled back, as phase 2 sees an upsampled or blurry full-size pair')
     p.add_argument('--seed', type=int, default=d.seed)
     return p
 
@@ -158,7 +161,8 @@ def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
                           channels_last=not a.no_channels_last, cache_dir=a.cache,
                           real_fraction=a.real_fraction, real_pairs=tuple(a.real_pairs),
-                          self_start_fraction=a.self_start_fraction, seed=a.seed)
+                          self_start_fraction=a.self_start_fraction,
+                          soft_fraction=a.soft_fraction, seed=a.seed)
         trainer = Trainer(cfg)
     except (ValueError, CheckpointError) as err:  # bad settings or checkpoint: no traceback
         p.error(str(err))

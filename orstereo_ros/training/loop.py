@@ -52,6 +52,7 @@ LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd',
               'grad_norm')
 VAL_FIELDS = ('val-full-epe', 'val-refine-epe', 'val-init-epe')
 SELF_START_FACTOR = 2  # a self-started refine step refines phase 1 of the pair at 1/2 size
+SOFT_FACTORS = (1.5, 4.0)  # a softened pair is downsized by a factor drawn in this range
 
 
 @dataclass
@@ -89,10 +90,11 @@ class TrainConfig:
     real_fraction: float = 0.0  # share of steps on real pairs with SGBM proxy labels
     real_pairs: tuple[str, ...] = ()  # their scene paths (empty: real_pairs.default_real_pairs)
     self_start_fraction: float = 0.0  # refine steps started from the model's own half-size phase 1
+    soft_fraction: float = 0.0  # refine steps on a softened pair (downsized, upsampled back)
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ('real_fraction', 'self_start_fraction'):
+        for name in ('real_fraction', 'self_start_fraction', 'soft_fraction'):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f'{name} must be in [0, 1], got {getattr(self, name)}')
         side = SELF_START_FACTOR * SIZE_MULTIPLE
@@ -118,6 +120,23 @@ def self_started(model: ORStereo, batch: dict[str, torch.Tensor], iters: int
     start, occ = upsampled_phase1(model, batch['left'], batch['right'], iters)
     return {**batch, 'd_init': start, 'o_init': occ,
             'warped': warp_by_disparity(batch['right'], start)[0]}
+
+
+def softened(batch: dict[str, torch.Tensor], factor: float) -> dict[str, torch.Tensor]:
+    """The batch with both images downsized by `factor` (antialiased) and upsampled back, and
+    the right one warped again by the start: the soft pair phase 2 sees on an upsampled or
+    blurry full-resolution image. Start and targets stay."""
+    size = tuple(batch['left'].shape[-2:])
+    small = (max(1, round(size[0] / factor)), max(1, round(size[1] / factor)))
+
+    def soft(image: torch.Tensor) -> torch.Tensor:
+        low = F.interpolate(image, size=small, mode='bilinear', antialias=True,
+                            align_corners=False)
+        return F.interpolate(low, size=size, mode='bilinear', align_corners=False)
+
+    left, right = soft(batch['left']), soft(batch['right'])
+    return {**batch, 'left': left, 'right': right,
+            'warped': warp_by_disparity(right, batch['d_init'])[0]}
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -312,6 +331,11 @@ class Trainer:
                 if mode == 'refine' and cfg.self_start_fraction > 0 \
                         and self.rng.random() < cfg.self_start_fraction:
                     batch, mode = self_started(self.model, batch, cfg.iters), 'refine-self'
+                # Drawn only when on, as above.
+                if mode != 'full' and cfg.soft_fraction > 0 \
+                        and self.rng.random() < cfg.soft_fraction:
+                    batch = softened(batch, float(self.rng.uniform(*SOFT_FACTORS)))
+                    mode = f'{mode}-soft'
                 lr = lr_at(self.step, cfg)
                 for g in self.opt.param_groups:
                     g['lr'] = lr

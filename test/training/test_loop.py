@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from orstereo_ros.model.checkpoint import load_checkpoint
+from orstereo_ros.model.warp import warp_by_disparity
 from orstereo_ros.training.data import SampleConfig, make_sample
 from orstereo_ros.training.loop import (
     LOG_FIELDS,
@@ -15,6 +16,7 @@ from orstereo_ros.training.loop import (
     Trainer,
     lr_at,
     self_started,
+    softened,
     upsampled_phase1,
 )
 
@@ -122,6 +124,27 @@ def test_self_started_steps_refine_the_models_own_upsampled_phase_1(tmp_path):
     trainer.run()
     with (tmp_path / 'log.csv').open() as f:
         assert [r['mode'] for r in csv.DictReader(f)] == ['refine-self'] * 3
+
+
+def test_softened_steps_refine_a_blurred_pair_from_the_same_start(tmp_path):
+    sample = SampleConfig(height=64, width=96, max_disparity=24)
+    batch = {k: v[None] for k, v in make_sample(5, sample).items()}
+    soft = softened(batch, 3.0)
+    assert soft['left'].shape == batch['left'].shape
+    # Fine detail is gone: the horizontal gradient's energy falls well below the sharp pair's.
+    def detail(image):
+        return float((image[..., 1:] - image[..., :-1]).pow(2).mean())
+    assert detail(soft['left']) < 0.5 * detail(batch['left'])
+    assert detail(soft['right']) < 0.5 * detail(batch['right'])
+    torch.testing.assert_close(soft['warped'], warp_by_disparity(soft['right'], batch['d_init'])[0])
+    for key in ('disp', 'valid', 'occluded', 'd_init', 'o_init'):
+        assert torch.equal(soft[key], batch[key])  # the start and the targets stay
+    trainer = Trainer(_cfg(tmp_path, 2, refine_fraction=1.0, soft_fraction=1.0))
+    trainer.run()
+    with (tmp_path / 'log.csv').open() as f:
+        assert [r['mode'] for r in csv.DictReader(f)] == ['refine-soft'] * 2
+    with pytest.raises(ValueError, match='soft_fraction'):
+        _cfg(tmp_path, 2, soft_fraction=1.5)
 
 
 def test_self_starts_need_crop_sides_the_half_size_phase_1_can_take(tmp_path):
