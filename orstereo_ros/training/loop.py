@@ -71,7 +71,7 @@ class TrainConfig:
     refine_fraction: float = 0.5  # share of steps in refine (phase-2-style) mode
     occluded_weight: float = 1.0  # weight of occluded pixels in the disparity losses
     final_l1: bool = False  # L1 instead of smooth-L1 on the final disparity
-    keep_weight: float = 1.0  # weight of pixels the initial estimate has right, final D term
+    keep_weight: float = 1.0  # weight of pixels the keep_from estimate has right
     keep_threshold: float = 1.0  # px: the initial estimate within this of GT is right
     keep_from: str = 'rru'  # what keep protects: 'rru' (the NLR's input) or 'start' (refine's)
     train_only: tuple[str, ...] = ()  # top-level modules to train (empty: all); rest frozen

@@ -35,8 +35,8 @@ class LossWeights:
     final_l1: bool = False  # the D term is L1 instead of smooth-L1 (ours)
     gate: float = 1.0  # a gated NLR's cross-entropy on where D0 is wrong (ours)
     gate_threshold: float = 1.0  # px: D0 further than this from GT is wrong
-    keep: float = 1.0  # weight in the D term of pixels where D0 is right (ours: do no harm)
-    keep_threshold: float = 1.0  # px: D0 within this of GT is right, for `keep`
+    keep: float = 1.0  # weight of pixels the keep_from estimate has right (ours: do no harm)
+    keep_threshold: float = 1.0  # px: that estimate within this of GT is right, for `keep`
     # What `keep` protects: 'rru', D0 (the NLR's input; the D term only), or 'start', the
     # refinement's initial estimate (the D1 terms too: the whole refiner does no harm).
     keep_from: str = 'rru'
@@ -92,11 +92,9 @@ def _occlusion_weighted(valid: torch.Tensor, occluded: torch.Tensor, weight: flo
     return valid.float() * torch.where(occluded, weight, 1.0)
 
 
-def _keep_map(reference: torch.Tensor, disp_gt: torch.Tensor, weights: LossWeights
-              ) -> torch.Tensor:
-    """(B,1,H,W) per-pixel weight: `keep` where reference is within keep_threshold of GT,
-    else 1 (a NaN reference counts as wrong)."""
-    error = (reference.detach() - torch.nan_to_num(disp_gt)).abs()
+def _keep_map(error: torch.Tensor, weights: LossWeights) -> torch.Tensor:
+    """(B,1,H,W) per-pixel weight from an estimate's absolute error: `keep` within
+    keep_threshold of GT, else 1 (a NaN error counts as wrong)."""
     return torch.where(error <= weights.keep_threshold, weights.keep, 1.0)
 
 
@@ -118,7 +116,7 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
         total loss and a dict of every term (floats), for the CSV log.
     """
     terms: dict[str, torch.Tensor] = {}
-    keep_start = _keep_map(d_start, disp_gt, weights) \
+    keep_start = _keep_map((d_start - torch.nan_to_num(disp_gt)).abs(), weights) \
         if weights.keep != 1.0 and weights.keep_from == 'start' and d_start is not None else None
     base = disp_gt.shape[-1] // out.d4.shape[-1] if out.d4 is not None else 16  # 16 or 8
     if out.d4 is not None:
@@ -148,7 +146,7 @@ def orstereo_loss(out: ORStereoOutput, disp_gt: torch.Tensor, valid: torch.Tenso
     if keep_start is not None:  # pixels the start already has right weigh `keep`
         d_weight = d_weight * keep_start
     elif weights.keep != 1.0 and weights.keep_from == 'rru':  # ... or pixels D0 has right
-        d_weight = d_weight * _keep_map(out.disparity_rru, disp_gt, weights)
+        d_weight = d_weight * _keep_map(d0_error, weights)
     terms['d'] = weights.d * masked_smooth_l1(out.disparity, disp_gt, d_weight,
                                               beta=0.0 if weights.final_l1 else 1.0)
     if out.nlr_gate_logits is not None:
