@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from orstereo_ros.errors import InputError
-from orstereo_ros.training.curve import (
+from orstereo_ros.training.curve import main
+from orstereo_ros.training.validation_curve import (
     SERIES,
     curve_axes,
     draw_curve,
-    main,
     nice_tick,
     read_validation,
 )
