@@ -47,9 +47,12 @@ def read_validation(log_csv: Path) -> list[ValidationPoint]:
     columns = [name for name, _, _ in SERIES]
     if rows and not set(columns + ['step', 'time']) <= set(rows[0]):
         raise InputError(f'{log_csv} is not a training log: it lacks {columns}')
-    points = [ValidationPoint(int(r['step']), float(r['time']) / 3600.0,
-                              {c: float(r[c]) for c in columns})
-              for r in rows if all(r.get(c) for c in columns)]
+    try:
+        points = [ValidationPoint(int(r['step']), float(r['time']) / 3600.0,
+                                  {c: float(r[c]) for c in columns})
+                  for r in rows if all(r.get(c) for c in columns)]
+    except (TypeError, ValueError) as err:
+        raise InputError(f'{log_csv} has a malformed validation row: {err}') from err
     if not points:
         raise InputError(f'{log_csv} has no validation rows yet')
     return sorted(points, key=lambda p: p.step)

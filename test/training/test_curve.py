@@ -47,6 +47,10 @@ def test_read_validation_rejects_logs_without_validation(tmp_path: Path) -> None
     other.write_text('a,b\n1,2\n')
     with pytest.raises(InputError, match='not a training log'):
         read_validation(other)
+    broken = tmp_path / 'broken.csv'
+    broken.write_text(HEADER + '500,1800.0,refine,1e-04,5,,,1,1,1,4.0,3,8.0,x,7.5\n')
+    with pytest.raises(InputError, match='malformed validation row'):
+        read_validation(broken)
     with pytest.raises(InputError, match='cannot read'):
         read_validation(tmp_path / 'missing.csv')
 
