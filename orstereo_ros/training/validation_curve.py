@@ -18,13 +18,13 @@ import cv2
 import numpy as np
 
 from orstereo_ros.errors import InputError
+from orstereo_ros.training.loop import VAL_FIELDS
 
-# log.csv columns of the validation (training.loop), as drawn: (column, label, RGB).
-SERIES: tuple[tuple[str, str, tuple[int, int, int]], ...] = (
-    ('val-full-epe', 'phase 1 (network alone)', (31, 119, 180)),
-    ('val-refine-epe', 'refinement', (255, 127, 14)),
-    ('val-init-epe', "refinement's starts", (150, 150, 150)),
-)
+# The loop's validation columns of log.csv (VAL_FIELDS: phase 1, refine, the refine starts),
+# as drawn: (column, label, RGB).
+SERIES: tuple[tuple[str, str, tuple[int, int, int]], ...] = tuple(zip(
+    VAL_FIELDS, ('phase 1 (network alone)', 'refinement', "refinement's starts"),
+    ((31, 119, 180), (255, 127, 14), (150, 150, 150)), strict=True))
 MARGINS = (80, 30, 60, 70)  # left, right, top, bottom (px)
 
 
