@@ -147,14 +147,23 @@ def summary_table(results: Sequence[BagResult]) -> str:
 
 def write_summary(path: str | os.PathLike[str], results: Sequence[BagResult],
                   extra: dict[str, Any] | None = None) -> None:
-    """The --summary JSON: {'bags': [BagResult.to_dict(), ...], 'failed': n, ...extra}."""
+    """The --summary JSON: {'bags': [BagResult.to_dict(), ...], 'failed': n, ...extra}.
+
+    Raises:
+        OrstereoError: the file cannot be written (its temporary is removed).
+    """
     doc = {'bags': [r.to_dict() for r in results], 'failed': sum(r.failed for r in results),
            **(extra or {})}
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f'{path.name}.{secrets.token_hex(3)}.tmp')
-    tmp.write_text(json.dumps(doc, indent=2) + '\n')
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(doc, indent=2) + '\n')
+        os.replace(tmp, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise OrstereoError(f'cannot write the summary {path}: {err}') from err
 
 
 def plan_windows(bag: Path, seconds: float | None, topics: dict[str, str | None] | None = None

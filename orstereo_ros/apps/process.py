@@ -362,11 +362,12 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
     raw or compressed. Its custom_data marks it as ours
     (OUTPUT_KEY) with STATUS_KEY 'complete', or 'interrupted' (Ctrl-C, SIGTERM) / 'partial'
     (an exception) with the frames processed until then; it is a finished, valid bag in every
-    case (see BagWriter), also when the input is damaged part way: everything readable before
-    the damage is processed, the damage is in summary.errors, and STATUS_KEY is
-    'input_damaged' with the first damage under DAMAGE_KEY.
-    A message that cannot be decoded is a counted failure, named in summary.errors, and the
-    frames after it are processed.
+    case (see BagWriter), also when the input is damaged part way: everything readable is
+    processed (a corrupt chunk costs its own messages), the damage is in summary.errors, and
+    STATUS_KEY is 'input_damaged' with the first damage under DAMAGE_KEY.
+    A message that cannot be decoded, or of another type than its topic, is a counted
+    failure, named in summary.errors, and the frames after it are processed; so is a frame
+    stamped before 1970. An input topic that cannot be copied is named in summary.errors.
 
     Args:
         topics: optional explicit names: left_image, right_image, left_info, right_info.
@@ -383,7 +384,8 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
     """
     options = options or ProcessOptions()
     summary = ProcessSummary(Path(input_path), Path(output_path))
-    with BagReader(input_path, on_error='stop') as reader:
+    # 'skip': a corrupt chunk costs its own messages; the chunks after it are still read.
+    with BagReader(input_path, on_error='skip') as reader:
         stereo = stereo_topics_of(reader, input_path, topics)
         if backend is None:
             backend = make_backend(options)
@@ -392,6 +394,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
             options.inputs)
         if copied is None:
             raise BagError(f"inputs must be 'none', 'stereo' or 'all', got {options.inputs!r}")
+        copied = _not_shadowed(copied, stereo, options, log)
         counts = (all_topics[stereo.left_image].message_count,
                   all_topics[stereo.right_image].message_count)
         if counts[0] != counts[1] and window is None:
@@ -405,8 +408,8 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                        metadata_yaml=options.metadata_yaml, custom_data=marker) as writer:
             bar: Any = None  # made inside the try, so a signal there is labelled 'interrupted'
             try:
-                for name in copied:
-                    copy_topic(writer, all_topics[name])
+                copied = _copy_topics(writer, [all_topics[name] for name in copied], summary,
+                                      log)
                 bar = progress_bar(min(counts) if window is None else None,
                                 str(summary.input.name), options.progress)
                 if on_frame is not None:
@@ -415,6 +418,14 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 # Raw payloads: copied topics are written as recorded, and the stereo topics
                 # are decoded one message at a time, so that a bad payload costs one message.
                 for item in reader.messages(read_topics, *inside.read_range(), decode=False):
+                    if item.type != all_topics[item.topic].type:
+                        # Another type under the same name (another file of a split bag):
+                        # neither copied under the topic's schema nor decoded as it.
+                        if inside.holds(item.log_time_ns):
+                            run.skip(BagError(f'{input_path}: a {item.type} message on '
+                                              f'{item.topic} at log time {item.log_time_ns} '
+                                              f'ns, a {all_topics[item.topic].type} topic'))
+                        continue
                     if item.topic in copied and inside.holds(item.log_time_ns):
                         writer.write_serialized(item.topic, item.data, item.log_time_ns,
                                                 item.publish_time_ns)
@@ -434,9 +445,46 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 writer.custom_data[FRAMES_KEY] = str(summary.frames)
                 if bar is not None:
                     bar.close()
-            _add_failures(summary, run, reader.errors, inside)
+            _add_failures(summary, run, reader.errors or reader.damage, inside)
             writer.custom_data[FAILURES_KEY] = str(summary.failures)
     return summary
+
+
+def _not_shadowed(copied: list[str], stereo: StereoTopics, options: ProcessOptions,
+                  log: Callable[[str], None]) -> list[str]:
+    """The input topics to copy, less those named like an output this run writes (an input
+    recorded from the live node, say): both under one name would mix, or clash in type."""
+    from orstereo_ros.ros.frame import OUTPUTS
+
+    outputs = {stereo.output(OUTPUTS[key][0]) for key in options.wanted()}
+    for name in copied:
+        if name in outputs:
+            log(f'warning: input topic {name} is not copied: process_bag writes its own {name}')
+    return [name for name in copied if name not in outputs]
+
+
+def _copy_topics(writer: BagWriter, infos: list[TopicInfo], summary: ProcessSummary,
+                 log: Callable[[str], None]) -> list[str]:
+    """Register the input topics to copy; returns those registered. A topic the output cannot
+    describe (no schema, a type neither installed nor defined by the bag) is named in
+    summary.errors and left out; the others and the frames go on.
+
+    Raises:
+        BagError: the output cannot be written (the writer is closed then).
+    """
+    done = []
+    for info in infos:
+        try:
+            copy_topic(writer, info)
+        except BagError as err:
+            if writer.closed:
+                raise
+            why = f'input topic {info.name} ({info.message_count} messages) not copied: {err}'
+            log(f'warning: {why}')
+            summary.errors.append(why)
+            continue
+        done.append(info.name)
+    return done
 
 
 class _Window:
@@ -499,11 +547,15 @@ class _BagRun:
         try:
             msg = reader.decode(item)
         except BagError as err:
-            self.decode_errors.append(err)
-            if len(self.decode_errors) <= _MAX_LISTED_DECODE_ERRORS:
-                self.log(f'skipped: {err}')
+            self.skip(err)
             return
         self._frames(self.sync.feed(self.streams[item.topic], msg, stamp_ns(msg)))
+
+    def skip(self, err: BagError) -> None:
+        """A message that cannot be used (undecodable, mistyped): counted and named."""
+        self.decode_errors.append(err)
+        if len(self.decode_errors) <= _MAX_LISTED_DECODE_ERRORS:
+            self.log(f'skipped: {err}')
 
     def finish(self) -> None:
         """End of the bag: the frames still waiting for camera_info; leftovers unmatched."""
@@ -520,6 +572,11 @@ class _BagRun:
         from orstereo_ros.ros.frame import OUTPUTS, process_frame
 
         start = time.perf_counter()
+        if found.stamp_ns < 0:  # MCAP log times are unsigned: its outputs cannot be written
+            self.summary.failures += 1
+            self.log(f'frame at stamp {found.stamp_ns} ns failed: a stamp before 1970 cannot '
+                     f'be the log time of its outputs')
+            return
         try:
             done = process_frame(self.backend, found, self.settings, self.wanted)
         except (OrstereoError, ValueError) as err:

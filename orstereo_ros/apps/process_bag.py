@@ -25,11 +25,12 @@ inside a folder that are outputs of process_bag (custom_data 'orstereo_ros.outpu
 skipped, so a rerun does not process its own outputs.
 
 Exit status: 0 when every frame of every bag was processed (or was already); 1 when any frame
-failed, a
-message could not be decoded, images stayed unpaired or a bag is damaged or cannot be
-written (each is named; the other bags are processed); 2 for bad arguments or nothing to
-process; 130 on SIGINT/SIGTERM (the bag under way is finished with the frames processed so
-far and marked 'orstereo_ros.status: interrupted'; further signals are ignored meanwhile).
+failed, a message could not be decoded, images stayed unpaired, an input topic could not be
+copied, a bag is damaged or cannot be written (each is named; the other bags are processed),
+or the --summary cannot be written; 2 for bad arguments (an --output that is an input or
+holds one, included) or nothing to process; 130 on SIGINT/SIGTERM (the bag under way is
+finished with the frames processed so far and marked 'orstereo_ros.status: interrupted';
+further signals are ignored meanwhile).
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ from orstereo_ros.apps.process import (
 from orstereo_ros.bag.metadata import METADATA_FILE
 from orstereo_ros.bag.reader import read_custom_data, split_bag_files
 from orstereo_ros.bag.writer import is_temporary
-from orstereo_ros.errors import OrstereoError
+from orstereo_ros.errors import ConfigError, OrstereoError
 from orstereo_ros.ros import params
 
 
@@ -164,6 +165,12 @@ def expand_inputs(inputs: list[str]) -> tuple[list[Path], list[Path]]:
     return found, skipped
 
 
+def _holds(out: Path, bag: Path) -> bool:
+    """True when `out` is `bag` or a folder above it (links resolved)."""
+    out, bag = out.resolve(), bag.resolve()
+    return out == bag or out in bag.parents
+
+
 def _output_for(bag: Path, output: str | None, several: bool) -> Path:
     name = bag.stem if bag.suffix == '.mcap' else bag.name
     if output is None:
@@ -218,11 +225,17 @@ def options_from_args(args: argparse.Namespace) -> ProcessOptions:
     parameters too: --stride is point_cloud_stride, --no-color use_color false, ...).
 
     Raises:
-        ConfigError: a value the node's check rejects (or an unreadable --params-file).
+        ConfigError: a value the node's check rejects (or an unreadable --params-file), a
+            negative or non-finite --slop, a non-finite --max-disparity.
     """
     def off(flag: bool) -> bool | None:
         return False if flag else None
 
+    if not (math.isfinite(args.slop) and args.slop >= 0):
+        raise ConfigError(f'--slop: expected seconds >= 0, got {args.slop}')
+    if args.max_disparity is not None and not math.isfinite(args.max_disparity):
+        raise ConfigError(f'--max-disparity: expected a finite number of pixels, got '
+                          f'{args.max_disparity}')
     top = None if args.max_disparity is None else int(math.ceil(args.max_disparity))
     v = params.values_from_args(
         args, {'backend': 'sgbm'}, backend=args.backend, weights=args.weights,
@@ -276,6 +289,13 @@ def _run_cli(args: argparse.Namespace, options: ProcessOptions, topics: dict[str
     if not args.ray and (args.address or args.window_seconds):
         print('process_bag: --address and --window-seconds need --ray', file=sys.stderr)
         return 2
+    for bag in bags:
+        out = _output_for(bag, args.output, several)
+        if _holds(out, bag):
+            print(f'process_bag: the output {out} is the input {bag} or holds it (writing or '
+                  f'--overwrite would replace the input); choose another --output',
+                  file=sys.stderr)
+            return 2
     if args.ray:
         return _run_on_ray(bags, args, options, topics)
     summaries: list[ProcessSummary] = []
@@ -295,9 +315,7 @@ def _run_cli(args: argparse.Namespace, options: ProcessOptions, topics: dict[str
         mean = sum(seconds) / len(seconds) if seconds else 0.0
         print(f'total: {len(summaries)}/{len(bags)} bags, {frames} frames, {failures} failures, '
               f'{mean:.3f} s/frame')
-    if args.summary is not None:
-        write_summary(args.summary, results)
-    return status
+    return _summary_written(args, results, status)
 
 
 def _run_on_ray(bags: list[Path], args: argparse.Namespace, options: ProcessOptions,
@@ -320,9 +338,19 @@ def _run_on_ray(bags: list[Path], args: argparse.Namespace, options: ProcessOpti
               'rerun', file=sys.stderr)
         return 130
     print(summary_table(results))
-    if args.summary is not None:
+    return _summary_written(args, results, 1 if any(r.failed for r in results) else 0)
+
+
+def _summary_written(args: argparse.Namespace, results: list[BagResult], status: int) -> int:
+    """Write the --summary JSON (if asked for); the exit status, 1 when it cannot be written."""
+    if args.summary is None:
+        return status
+    try:
         write_summary(args.summary, results)
-    return 1 if any(r.failed for r in results) else 0
+    except OrstereoError as err:
+        print(f'process_bag: {err}', file=sys.stderr)
+        return 1
+    return status
 
 
 def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOptions,

@@ -61,8 +61,16 @@ def run_cli(args: argparse.Namespace, ros_args: list[str]) -> int:
     init_rclpy_without_signal_handlers(ros_args, program='replay')
     node = Node('orstereo_replay')
     bar = None
+    published = [0]
+
+    def on_message(_topic: str) -> None:
+        published[0] += 1
+        if bar is not None:
+            bar.update(1)
+
     try:
-        with BagReader(args.bag, on_error='stop') as reader:
+        # 'skip': a corrupt chunk costs its own messages; the damage ends the run afterwards.
+        with BagReader(args.bag, on_error='skip') as reader:
             total = sum(t.message_count for name, t in reader.topics.items()
                         if not args.topics or name in reader._resolve_topics(args.topics))
             if not args.no_progress:
@@ -70,12 +78,12 @@ def run_cli(args: argparse.Namespace, ros_args: list[str]) -> int:
 
                 bar = tqdm(total=total if not args.loop else None, desc='replay', unit='msg',
                            dynamic_ncols=True)
-            stats = play(node, reader, options, should_stop=stop.is_set,
-                         on_message=(lambda _topic: bar.update(1)) if bar else None,
+            stats = play(node, reader, options, should_stop=stop.is_set, on_message=on_message,
                          on_skip=lambda topic, why: print(f'replay: skipping {topic}: {why}',
                                                           file=sys.stderr))
     except OrstereoError as err:
-        print(f'replay: {err}', file=sys.stderr)
+        done = f'; {published[0]} messages were published' if published[0] else ''
+        print(f'replay: {err}{done}', file=sys.stderr)
         return 1
     finally:
         if bar is not None:

@@ -7,6 +7,7 @@ import io
 import os
 import re
 import struct
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,7 @@ Decoder = Literal['auto', 'installed', 'schema']
 MAGIC = b'\x89MCAP0\r\n'
 _OPCODES = frozenset(int(op) for op in Opcode)
 _USER_OPCODES = 0x80  # 0x80..0xff are user records, which readers skip
+_FOOTER_RECORD = 9 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
 _SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
 
 
@@ -206,6 +208,14 @@ class _McapFile:
             self.summary = SeekingReader(self.stream).get_summary()
         except Exception:  # noqa: BLE001  (any failure here means: no usable summary)
             self.summary = None
+        try:
+            crc_damage = self._summary_crc_damage()
+        except OSError:  # unreadable here: the scan below meets it and names it
+            crc_damage, self.summary = None, None
+        if crc_damage is not None:
+            # A summary record that reads but is wrong (a skipped schema, channel or chunk
+            # index) would lose topics or chunks silently: the records are scanned instead.
+            self.summary = None
         if self.summary is not None and (self.summary.chunk_indexes or not self._has_messages()):
             self.indexed = True
             self.schemas = dict(self.summary.schemas)
@@ -224,6 +234,36 @@ class _McapFile:
             self.indexed = False
             for _ in self._scan_messages(None):
                 pass
+            self.damage = self.damage or crc_damage
+
+    def _summary_crc_damage(self) -> BagError | None:
+        """The damage when the summary section fails the footer's summary_crc (the CRC32 of
+        the summary and of the footer up to the CRC; 0 means none was written), else None."""
+        footer_offset = self.size - len(MAGIC) - _FOOTER_RECORD
+        if footer_offset < len(MAGIC):
+            return None
+        self.stream.seek(footer_offset)
+        tail = self.stream.read(_FOOTER_RECORD + len(MAGIC))
+        footer = tail[:_FOOTER_RECORD]
+        if len(tail) != _FOOTER_RECORD + len(MAGIC) or tail[_FOOTER_RECORD:] != MAGIC or \
+                footer[0] != Opcode.FOOTER:
+            return None  # no intact footer: the scan names the damage
+        _, _, start, _, expected = struct.unpack('<BQQQI', footer)
+        if expected == 0 or not 0 < start <= footer_offset:
+            return None
+        self.stream.seek(start)
+        crc, left = 0, footer_offset - start
+        while left > 0:
+            block = self.stream.read(min(left, 1 << 20))
+            if not block:
+                break
+            crc, left = zlib.crc32(block, crc), left - len(block)
+        crc = zlib.crc32(footer[:-4], crc)
+        if crc == expected:
+            return None
+        what = (f'summary section fails its CRC check (footer {expected:#010x}, computed '
+                f'{crc:#010x}; the records were scanned instead)')
+        return self._damaged(start, what)
 
     def _has_messages(self) -> bool:
         stats = self.summary.statistics if self.summary else None
@@ -236,7 +276,11 @@ class _McapFile:
         try:
             qos = parse_profiles(channel.metadata.get('offered_qos_profiles'))
         except BagError as err:
-            raise BagError(f'{self.path}: channel {channel.topic}: {err}') from err
+            # Advisory metadata: the channel's messages are still read, without recorded QoS.
+            qos = []
+            self.damage = self.damage or BagError(
+                f'{self.path}: channel {channel.topic}: {err}; its messages are read without '
+                f'the recorded QoS')
         self.channels[channel.id] = _Channel(
             topic=channel.topic, type=schema.name if schema else '', schema_encoding=encoding,
             schema_text=text, qos_profiles=qos,
@@ -281,10 +325,15 @@ class _McapFile:
                 messages.append(record)
         return messages
 
-    def _scan_messages(self, wanted: set[int] | None) -> Iterator[tuple[Message, int]]:
+    def _scan_messages(self, wanted: set[int] | None,
+                       on_corrupt: Callable[[BagError], None] | None = None
+                       ) -> Iterator[tuple[Message, int]]:
         """Sequential record scan: (message, record offset) until the footer or the damage.
 
-        Counts messages per channel on the first scan; stores the damage in self.damage.
+        Counts messages per channel on the first scan; stores the first damage in self.damage.
+        A chunk that does not decode (CRC, compression) inside an intact record ends the scan,
+        unless on_corrupt is given (it hears of the chunk, and the scan goes on after it); the
+        first scan always goes on, so that the channels and counts after such a chunk are known.
         """
         first = not self._scanned
         offset = len(MAGIC)
@@ -296,6 +345,9 @@ class _McapFile:
                             f'{_opcode_name(opcode)} record')
                     raise self._damaged(offset, what)
                 if opcode == Opcode.FOOTER:
+                    if self.stream.read(len(MAGIC)) != MAGIC:
+                        raise self._damaged(next_offset, 'truncated: no closing magic after '
+                                            'the FOOTER record')
                     break
                 if opcode == Opcode.SCHEMA:
                     record = Schema.read(ReadDataStream(io.BytesIO(body)))
@@ -308,7 +360,16 @@ class _McapFile:
                     if opcode == Opcode.MESSAGE:
                         msgs = [Message.read(ReadDataStream(io.BytesIO(body)), len(body))]
                     else:
-                        msgs = self._chunk_messages(body, offset)
+                        try:
+                            msgs = self._chunk_messages(body, offset)
+                        except BagError as err:
+                            if not first and on_corrupt is None:
+                                raise
+                            if first:
+                                self.damage = self.damage or err
+                            if on_corrupt is not None:
+                                on_corrupt(err)
+                            msgs = []
                     for m in msgs:
                         if first and m.channel_id in self.channels:
                             self.channels[m.channel_id].message_count += 1
@@ -319,13 +380,13 @@ class _McapFile:
                 offset = next_offset
         except BagError as err:
             if first:
-                self.damage = err
+                self.damage = self.damage or err
             if wanted is not None:
                 raise
         except Exception as err:  # noqa: BLE001
             damage = self._damaged(offset, f'unreadable record ({type(err).__name__}: {err})')
             if first:
-                self.damage = damage
+                self.damage = self.damage or damage
             if wanted is not None:
                 raise damage from err
         finally:
@@ -347,13 +408,15 @@ class BagReader:
 
     Works with intact files (through their summary and chunk indexes, so topic and time
     filters skip whole chunks) and with damaged ones (a sequential scan that stops at the
-    damage). Damage is reported as a BagError naming the file and the byte offset, after every
-    message readable before it has been yielded.
+    damage; a summary that fails its CRC is not trusted, the file is scanned). Damage is
+    reported as a BagError naming the file and the byte offset, after every message readable
+    before it has been yielded.
 
     Args:
         path: '.mcap' file, bag folder with metadata.yaml, or folder of .mcap files.
         on_error: 'raise' the BagError at the damage; 'stop' iteration there and append the
-            error to `errors`; 'skip' the damaged chunk (intact summary only) and go on.
+            error to `errors`; 'skip' a corrupt chunk (through the index, or in a scan when its
+            record is whole), append the error and go on (other damage stops, as 'stop').
         decoder: 'installed' rclpy classes only; 'schema' decode from the bag's own
             definitions (mcap_ros2 dynamic classes); 'auto' installed when available, else schema.
     """
@@ -527,9 +590,10 @@ class BagReader:
                                                       m.publish_time, m.data, chunk_offset))
                         order += 1
         else:
+            skip = self.errors.append if self.on_error == 'skip' else None
             try:
                 last_offset = -1
-                for m, offset in mfile._scan_messages(wanted):
+                for m, offset in mfile._scan_messages(wanted, skip):
                     if offset != last_offset:
                         # A new record: what is older than its first message is final (chunks
                         # of a sequential writer start in non-decreasing time).

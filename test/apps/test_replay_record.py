@@ -115,3 +115,30 @@ def test_replay_hands_rcl_only_its_ros_args_so_remaps_raise_no_deprecation_warni
             played.stderr
         # The --ros-args part, and only that, reaches rcl.
         assert ('[DEBUG] [' in played.stderr) == bool(ros_args), played.stderr
+
+
+def test_replay_plays_past_a_corrupt_chunk_then_names_it_and_what_was_published(tmp_path):
+    from mcap.reader import make_reader
+
+    from orstereo_ros.bag.writer import BagWriter
+
+    from ..bag.independent import PERIOD, T0, stereo_frames
+
+    bag = tmp_path / 'flight.mcap'
+    with BagWriter(bag, compression='zstd', chunk_size=1000) as writer:  # ~ a message a chunk
+        for rec in stereo_frames(3):
+            writer.write(rec.topic, rec.msg, rec.log_time_ns)
+    with open(bag, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    bad = next(c for c in summary.chunk_indexes if c.message_start_time == T0 + PERIOD
+               and [summary.channels[i].topic for i in c.message_index_offsets] ==
+               ['/cam/right/image_rect'])
+    data = bytearray(bag.read_bytes())
+    middle = bad.chunk_start_offset + bad.chunk_length // 2
+    data[middle:middle + 16] = bytes(16)
+    bag.write_bytes(bytes(data))
+    played = replay(bag, '--rate', '10', env=dds_env(71))
+    assert played.returncode == 1
+    assert re.search(rf'^replay: {bag}: corrupt chunk \(CRCValidationError: .*\) at byte offset '
+                     rf'{bad.chunk_start_offset} \(file size {len(data)}\); 11 messages were '
+                     rf'published$', played.stderr, re.MULTILINE), played.stderr

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import struct
 
 import pytest
 from mcap.reader import make_reader
@@ -104,3 +105,97 @@ def test_reader_reports_an_undecodable_payload_with_topic_and_type(tmp_path):
     with BagReader(path) as reader, pytest.raises(
             BagError, match=r'cannot decode a sensor_msgs/msg/Image message on /left/image_rect'):
         list(reader.messages())
+
+
+# -- fault audit: summary CRC, corrupt chunks in a scan, closing magic, bad QoS metadata ---------
+def _summary_records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, opcode, length) of the summary section's records (read from the footer)."""
+    summary_start = struct.unpack('<Q', data[-8 - 20:-8 - 12])[0]
+    out, offset = [], summary_start
+    while offset < len(data) - 8 - 29:
+        opcode, length = struct.unpack('<BQ', data[offset:offset + 9])
+        out.append((offset, opcode, length))
+        offset += 9 + length
+    return out
+
+
+def test_a_summary_that_fails_its_crc_is_not_trusted_and_the_records_are_scanned(tmp_path):
+    path = tmp_path / 'index.mcap'
+    chunks = _five_chunk_bag(path)
+    data = bytearray(path.read_bytes())
+    # The opcode of the third chunk index turned into a user opcode (0xf7), which readers skip:
+    # the summary still parses, but without that chunk.
+    index = [off for off, opcode, _ in _summary_records(bytes(data)) if opcode == 0x08][2]
+    data[index] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 5
+        assert [m.log_time_ns for m in reader.messages()] == [T0 + i * 1000 for i in range(5)]
+        assert reader.errors == []
+        summary_start = struct.unpack('<Q', data[-8 - 20:-8 - 12])[0]
+        assert re.fullmatch(rf'{path}: summary section fails its CRC check \(footer '
+                            rf'0x[0-9a-f]{{8}}, computed 0x[0-9a-f]{{8}}; the records were '
+                            rf'scanned instead\) at byte offset {summary_start} \(file size '
+                            rf'{len(data)}\)', str(reader.damage[0])), reader.damage
+    assert chunks[2].chunk_start_offset < summary_start
+
+
+def test_a_scan_skips_a_corrupt_chunk_and_reads_the_chunks_after_it(tmp_path):
+    path = tmp_path / 'unindexed.mcap'
+    chunks = _five_chunk_bag(path, compression='zstd')
+    data = bytearray(path.read_bytes())
+    summary_start = struct.unpack('<Q', data[-8 - 20:-8 - 12])[0]
+    data_end = summary_start - 13  # the DATA_END record: cut there, no summary and no footer
+    assert data[data_end] == 0x0F
+    middle = chunks[1].chunk_start_offset + chunks[1].chunk_length // 2
+    data[middle:middle + 16] = bytes(16)
+    path.write_bytes(bytes(data[:data_end]))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 4  # counted past the corrupt chunk
+        assert [m.log_time_ns for m in reader.messages()] == [T0, T0 + 2000, T0 + 3000, T0 + 4000]
+        corrupt, cut = (str(e) for e in reader.errors)
+    assert re.fullmatch(rf'{path}: corrupt chunk \(CRCValidationError: .*\) at byte offset '
+                        rf'{chunks[1].chunk_start_offset} \(file size {data_end}\)', corrupt)
+    assert cut == f'{path}: truncated record header at byte offset {data_end} (file size ' \
+                  f'{data_end})'
+    with BagReader(path, on_error='stop') as reader:
+        assert [m.log_time_ns for m in reader.messages()] == [T0]
+        assert 'corrupt chunk' in str(reader.errors[0]) and len(reader.errors) == 1
+
+
+def test_a_file_cut_in_its_closing_magic_is_read_whole_and_named_truncated(tmp_path):
+    path = tmp_path / 'cut.mcap'
+    _five_chunk_bag(path)
+    data = path.read_bytes()
+    path.write_bytes(data[:-1])
+    with BagReader(path, on_error='stop') as reader:
+        assert [m.log_time_ns for m in reader.messages()] == [T0 + i * 1000 for i in range(5)]
+        footer = len(data) - 8 - 29
+        assert [str(e) for e in reader.errors] == [
+            f'{path}: truncated: no closing magic after the FOOTER record at byte offset '
+            f'{footer + 29} (file size {len(data) - 1})']
+
+
+def test_a_channel_with_unreadable_qos_metadata_is_read_and_named_as_damage(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / 'qos.mcap'
+    with open(path, 'wb') as f:
+        writer = Writer(f)
+        writer.start(profile='ros2', library='plain mcap writer (test)')
+        schema = writer.register_schema('std_msgs/msg/String', 'ros2msg', b'string data\n')
+        good = writer.register_channel('/good', 'cdr', schema)
+        odd = writer.register_channel('/odd', 'cdr', schema,
+                                      metadata={'offered_qos_profiles': '- history: [[['})
+        for channel in (good, odd):
+            writer.add_message(channel, log_time=T0, publish_time=T0,
+                               data=b'\x00\x01\x00\x00\x02\x00\x00\x00a\x00')
+        writer.finish()
+    with BagReader(path) as reader:
+        assert {t: (i.message_count, i.qos_profiles) for t, i in reader.topics.items()} == {
+            '/good': (1, []), '/odd': (1, [])}
+        assert [m.msg.data for m in reader.messages()] == ['a', 'a']
+        assert len(reader.damage) == 1
+        assert str(reader.damage[0]).startswith(
+            f'{path}: channel /odd: offered_qos_profiles is not YAML: ')
+        assert str(reader.damage[0]).endswith('; its messages are read without the recorded QoS')
