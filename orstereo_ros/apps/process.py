@@ -301,6 +301,7 @@ class ProcessSummary:
     float_rescaled: int = 0  # frames whose float images were scaled into [0, 1]
     camera_info_missing: int = 0  # frames written without camera_info (no depth, no cloud)
     non_finite_output: int = 0  # frames whose NaN/inf engine disparities were written invalid
+    duplicates: int = 0  # images ignored: their stamp came on their topic already (not failures)
 
     @property
     def mean_seconds(self) -> float:
@@ -309,7 +310,8 @@ class ProcessSummary:
 
     @property
     def ok(self) -> bool:
-        """True when every frame was processed and no damage or mismatch was found."""
+        """True when every frame was processed and nothing was named in errors (damage, a
+        mismatch, duplicate images: those are no failures, but the recording had them)."""
         return self.failures == 0 and not self.errors
 
     def line(self) -> str:
@@ -318,8 +320,10 @@ class ProcessSummary:
                     if self.float_rescaled else '')
         no_info = (f', {self.camera_info_missing} without camera_info'
                    if self.camera_info_missing else '')
+        duplicates = (f', {self.duplicates} duplicate images ignored' if self.duplicates
+                      else '')
         return (f'{self.input}: {self.frames} frames, {self.failures} failures{rescaled}'
-                f'{no_info}, {self.mean_seconds:.3f} s/frame -> {self.output}')
+                f'{no_info}{duplicates}, {self.mean_seconds:.3f} s/frame -> {self.output}')
 
 
 def copy_topic(writer: BagWriter, info: TopicInfo) -> None:
@@ -367,7 +371,10 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
     STATUS_KEY is 'input_damaged' with the first damage under DAMAGE_KEY.
     A message that cannot be decoded, or of another type than its topic, is a counted
     failure, named in summary.errors, and the frames after it are processed; so is a frame
-    stamped before 1970. An input topic that cannot be copied is named in summary.errors.
+    stamped before 1970. An input topic that cannot be copied is named in summary.errors. An
+    image recorded twice (its topic's last stamp again) is processed once: the duplicates are
+    named in summary.errors and counted in summary.duplicates, not as failures (the copied
+    inputs keep them, as recorded).
 
     Args:
         topics: optional explicit names: left_image, right_image, left_info, right_info.
@@ -399,7 +406,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                   all_topics[stereo.right_image].message_count)
         if counts[0] != counts[1] and window is None:
             log(f'warning: {input_path}: {counts[0]} left images but {counts[1]} right images; '
-                f'unpaired images will be reported')
+                f'unpaired and duplicate images will be reported')
         read_topics = set(copied) | set(stereo[:4])
         marker = {OUTPUT_KEY: 'process_bag', STATUS_KEY: 'partial',
                   INPUT_KEY: str(input_path), FRAMES_KEY: '0'}
@@ -534,12 +541,14 @@ class _BagRun:
         self.streams = {stereo.left_image: 'left_image', stereo.right_image: 'right_image',
                         stereo.left_info: 'left_info', stereo.right_info: 'right_info'}
         self.unmatched: dict[str, list[int]] = {'left_image': [], 'right_image': []}
+        self.duplicates: dict[str, list[int]] = {'left_image': [], 'right_image': []}
         self.decode_errors: list[BagError] = []
         self.sync = StereoSynchronizer(
             queue_size=QUEUE_SIZE, approximate=options.slop_ns > 0,
             slop=options.slop_ns * 1e-9, on_time_jump=self._on_time_jump,
             cache_camera_info=True,
-            on_discard=lambda stream, stamp: self.unmatched[stream].append(stamp))
+            on_discard=lambda stream, stamp: self.unmatched[stream].append(stamp),
+            on_duplicate=lambda stream, stamp: self.duplicates[stream].append(stamp))
         self._warned: set[str] = set()
 
     def feed(self, reader: BagReader, item: BagMessage) -> None:
@@ -626,7 +635,8 @@ class _BagRun:
 def _add_failures(summary: ProcessSummary, run: _BagRun, damage: list[BagError],
                   inside: _Window) -> None:
     """Count and name what was lost: unpaired images, frames without camera_info, undecodable
-    messages (the first few named), damage. In a window, only the images stamped inside it."""
+    messages (the first few named), damage; and name the duplicate images ignored (no
+    failures: their frame was processed once). In a window, only the images stamped inside it."""
     for stream, name in (('left_image', 'left'), ('right_image', 'right')):
         stamps = sorted(s for s in run.unmatched[stream] if inside.holds(s))
         if stamps:
@@ -634,6 +644,13 @@ def _add_failures(summary: ProcessSummary, run: _BagRun, damage: list[BagError],
             summary.errors.append(
                 f'{len(stamps)} {name} images had no partner with a matching stamp '
                 f'(first at {stamps[0]} ns); use --slop to pair approximately')
+    for stream, name in (('left_image', 'left'), ('right_image', 'right')):
+        stamps = sorted(s for s in run.duplicates[stream] if inside.holds(s))
+        if stamps:
+            summary.duplicates += len(stamps)
+            summary.errors.append(
+                f'{len(stamps)} duplicate {name} images (same stamp) ignored (first at '
+                f'{stamps[0]} ns): each frame was processed once')
     if summary.camera_info_missing:
         summary.errors.append(f'{summary.camera_info_missing} frames had no camera_info: '
                               f'written without depth and cloud (f = t = 0)')

@@ -25,9 +25,11 @@ inside a folder that are outputs of process_bag (custom_data 'orstereo_ros.outpu
 skipped, so a rerun does not process its own outputs.
 
 Exit status: 0 when every frame of every bag was processed (or was already); 1 when any frame
-failed, a message could not be decoded, images stayed unpaired, an input topic could not be
-copied, a bag is damaged or cannot be written (each is named; the other bags are processed),
-or the --summary cannot be written; 2 for bad arguments (an --output that is an input or
+failed, a message could not be decoded, images stayed unpaired, images were recorded twice
+(duplicates: each frame is processed once, and they are not counted as failures), an input
+topic could not be copied, a bag is damaged (a file its metadata.yaml lists is missing
+included) or cannot be written (each is named; the other bags are processed), or the
+--summary cannot be written; 2 for bad arguments (an --output that is an input or
 holds one, included) or nothing to process; 130 on SIGINT/SIGTERM (the bag under way is
 finished with the frames processed so far and marked 'orstereo_ros.status: interrupted';
 further signals are ignored meanwhile).

@@ -110,15 +110,25 @@ def split_bag_files(folder: str | os.PathLike[str]) -> list[Path] | None:
 def bag_files(path: str | os.PathLike[str]) -> tuple[list[Path], BagMetadata | None]:
     """Storage files of a bag: a bare .mcap; a folder with metadata.yaml (a split bag when it
     lists several files); a folder without one holding rosbag2-named files (`split_bag_files`)
-    or a single .mcap.
+    or a single .mcap. A file metadata.yaml lists that does not exist is left out (BagReader
+    reports it as damage and reads the others).
 
     Raises:
-        BagError: the path does not exist, lists missing files, holds no .mcap file, or holds
-            several unrelated .mcap files (separate bags: open each one).
+        BagError: the path does not exist, none of the files its metadata.yaml lists exists,
+            it holds no .mcap file, or several unrelated .mcap files (separate bags: open each
+            one).
     """
+    files, meta, _ = _storage(path)
+    return files, meta
+
+
+def _storage(path: str | os.PathLike[str]
+             ) -> tuple[list[Path], BagMetadata | None, list[BagError]]:
+    """bag_files, and a BagError for each listed file that does not exist (then at least one
+    listed file does)."""
     path = Path(path)
     if path.is_file():
-        return [path], None
+        return [path], None, []
     if not path.is_dir():
         raise BagError(f'no such bag: {path}')
     meta_path = path / METADATA_FILE
@@ -132,17 +142,25 @@ def bag_files(path: str | os.PathLike[str]) -> tuple[list[Path], BagMetadata | N
             msg = (f'{meta_path}: rosbag2 {meta.compression_mode} compression '
                    f'({meta.compression_format}) is not supported; decompress the bag first')
             raise BagError(msg)
-        files = []
+        files, absent = [], []
         for rel in meta.relative_file_paths:
             candidates = [path / rel, path.parent / rel, path / Path(rel).name]
             found = next((c for c in candidates if c.is_file()), None)
             if found is None:
-                raise BagError(f'{meta_path} lists {rel!r}, which does not exist in {path}')
-            files.append(found)
-        return files, meta
+                absent.append(rel)
+            else:
+                files.append(found)
+        if absent and not files:
+            names = ', '.join(repr(rel) for rel in absent)
+            which = 'which does not exist' if len(absent) == 1 else 'none of which exists'
+            raise BagError(f'{meta_path} lists {names}, {which} in {path}')
+        missing = [BagError(f'{meta_path} lists {rel!r}, which does not exist in {path}: its '
+                            f'messages are lost; the other {len(files)} files are read')
+                   for rel in absent]
+        return files, meta, missing
     split = split_bag_files(path)
     if split is not None:
-        return split, None
+        return split, None, []
     files = sorted(p for p in path.glob('*.mcap') if p.is_file())
     if not files:
         raise BagError(f'{path} is not a bag: no {METADATA_FILE} and no .mcap file in it')
@@ -153,7 +171,7 @@ def bag_files(path: str | os.PathLike[str]) -> tuple[list[Path], BagMetadata | N
                f'{METADATA_FILE} listing its files, or rosbag2 names {path.name}_0.mcap, '
                f'{path.name}_1.mcap, ...)')
         raise BagError(msg)
-    return files, None
+    return files, None, []
 
 
 def read_custom_data(path: str | os.PathLike[str]) -> dict[str, str]:
@@ -410,7 +428,8 @@ class BagReader:
     filters skip whole chunks) and with damaged ones (a sequential scan that stops at the
     damage; a summary that fails its CRC is not trusted, the file is scanned). Damage is
     reported as a BagError naming the file and the byte offset, after every message readable
-    before it has been yielded.
+    before it has been yielded. A file that metadata.yaml lists but that does not exist is
+    damage too: the other files are read, and it is reported after their messages.
 
     Args:
         path: '.mcap' file, bag folder with metadata.yaml, or folder of .mcap files.
@@ -431,7 +450,7 @@ class BagReader:
         self.on_error = on_error
         self.decoder = decoder
         self.errors: list[BagError] = []
-        paths, self.metadata = bag_files(self.path)
+        paths, self.metadata, self._missing = _storage(self.path)
         self._files: list[_McapFile] = []
         self._decoders: dict[tuple[int, int], Callable[[bytes], Any]] = {}
         try:
@@ -461,25 +480,38 @@ class BagReader:
 
     @property
     def damage(self) -> list[BagError]:
-        """Damage found while opening (truncated files); iteration reports it again."""
-        return [f.damage for f in self._files if f.damage is not None]
+        """Damage found while opening (listed files missing, truncated files); iteration
+        reports it again."""
+        return self._missing + [f.damage for f in self._files if f.damage is not None]
 
     @property
     def topics(self) -> dict[str, TopicInfo]:
-        """Topics by name (channels with the same topic in several files are merged)."""
-        out: dict[str, TopicInfo] = {}
+        """Topics by name; the channels of a name (in one file or several) are merged.
+
+        A name whose channels disagree on the type (the files of a split bag, two recorders)
+        takes the type that holds the most of its messages, the earliest file's on a tie: one
+        mistyped file, the first included, does not retype the topic. Schema and type hash are
+        those of the first channel of that type, the QoS offers those of its channels;
+        message_count counts the name's messages of every type. Messages of another type are
+        read with their own (BagMessage.type).
+        """
+        channels: dict[str, list[_Channel]] = {}
         for f in self._files:
             for ch in f.channels.values():
-                prev = out.get(ch.topic)
-                if prev is None:
-                    out[ch.topic] = TopicInfo(ch.topic, ch.type, ch.message_count,
-                                              list(ch.qos_profiles), ch.type_hash,
-                                              ch.schema_encoding, ch.schema_text)
-                else:
-                    qos = prev.qos_profiles + [q for q in ch.qos_profiles
-                                               if q not in prev.qos_profiles]
-                    out[ch.topic] = prev._replace(
-                        message_count=prev.message_count + ch.message_count, qos_profiles=qos)
+                channels.setdefault(ch.topic, []).append(ch)
+        out: dict[str, TopicInfo] = {}
+        for name, chs in channels.items():
+            counts: dict[str, int] = {}
+            for ch in chs:
+                counts[ch.type] = counts.get(ch.type, 0) + ch.message_count
+            chosen = max(counts, key=counts.__getitem__)  # the first of the most: a tie's earliest
+            same = [ch for ch in chs if ch.type == chosen]
+            qos: list[QosProfile] = []
+            for ch in same:
+                qos += [q for q in ch.qos_profiles if q not in qos]
+            first = same[0]
+            out[name] = TopicInfo(name, chosen, sum(counts.values()), qos, first.type_hash,
+                                  first.schema_encoding, first.schema_text)
         return out
 
     @property
@@ -498,8 +530,9 @@ class BagReader:
         """Messages in log-time order, filtered by topic and by start <= log_time < stop.
 
         Raises:
-            BagError: unknown topics requested; damage (on_error='raise'); a message that
-                cannot be decoded (unknown type, bad payload) when decode is true.
+            BagError: unknown topics requested; damage (on_error='raise'; a listed file that
+                is missing after the messages of the others); a message that cannot be
+                decoded (unknown type, bad payload) when decode is true.
         """
         wanted_topics = self._resolve_topics(topics)
         self.errors = []
@@ -518,6 +551,10 @@ class BagReader:
                     continue
             yield BagMessage(ch.topic, msg, pending.log_time, pending.publish_time, ch.type,
                              pending.data)
+        for err in self._missing:  # no message of the other files is lost to a missing one
+            if self.on_error == 'raise':
+                raise err
+            self.errors.append(err)
 
     def _resolve_topics(self, topics: Iterable[str] | str | None) -> set[str] | None:
         if topics is None:

@@ -255,9 +255,9 @@ class StereoNode(Node):
     @property
     def sync_failures(self) -> int:
         """Input messages discarded without a partner (queue overflow, no match within the
-        tolerance, out of order)."""
+        tolerance, out of order) or ignored as duplicates (a stamp received twice)."""
         sync = self.sync.stats
-        return sync['unmatched'] + sync['dropped']
+        return sync['unmatched'] + sync['dropped'] + sync['duplicates']
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The node's DiagnosticStatus now (also published at 1 Hz on /diagnostics)."""

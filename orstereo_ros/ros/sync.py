@@ -17,6 +17,10 @@ and everything up to the used messages is removed (older leftovers are counted u
 Otherwise heads older than pivot - slop can never be matched and are discarded (unmatched).
 Sets therefore come out in stamp order, never cross, and use each message at most once.
 
+Duplicates (the same message recorded or published twice): a message whose stamp equals the
+newest one received on its stream is ignored and counted (`duplicates`, `on_duplicate`), not
+matched and not discarded as unmatched; the first one received is the one used.
+
 Time jumps back (a looped bag, a restarted player, a clock reset): a message older than the
 newest one received on its stream is held as a candidate. It starts a new timeline when the
 same stream goes on from it (its next message is newer than the candidate, and not newer than
@@ -143,10 +147,12 @@ class StereoSynchronizer:
         info_wait_sets: cached mode, feed(): later sets a set waits for its camera_info.
         on_discard: called with (stream, stamp) for every message discarded without a set
             (unmatched or dropped), under the lock: it must not call the synchronizer.
+        on_duplicate: called with (stream, stamp) for every duplicate ignored (module
+            docstring), under the lock, as on_discard.
     Counters (`stats`): received, matched (sets formed), taken, replaced (a set overwritten in
     the hand-off slot before it was taken), dropped (queue overflow), unmatched (messages
     discarded without a partner within slop, late ones, and those forgotten at a time jump),
-    time_jumps.
+    duplicates (messages ignored: their stamp was received already), time_jumps.
     """
 
     def __init__(self, queue_size: int = 5, approximate: bool = False,
@@ -154,7 +160,8 @@ class StereoSynchronizer:
                  on_time_jump: Callable[[TimeJump], Any] | None = None, *,
                  cache_camera_info: bool = False, info_wait: float = 0.0,
                  info_wait_sets: int = 2,
-                 on_discard: Callable[[str, int], Any] | None = None) -> None:
+                 on_discard: Callable[[str, int], Any] | None = None,
+                 on_duplicate: Callable[[str, int], Any] | None = None) -> None:
         if int(queue_size) != queue_size or queue_size < 1:
             raise ConfigError(f'queue_size: expected an integer >= 1, got {queue_size}')
         if not (slop >= 0):
@@ -176,12 +183,13 @@ class StereoSynchronizer:
         self._pending: collections.deque[StereoSet] = collections.deque()  # feed(): no info yet
         self._on_time_jump = on_time_jump
         self._on_discard = on_discard
+        self._on_duplicate = on_duplicate
         self._ready: StereoSet | None = None
         self._closed = False
         self._cond = threading.Condition()
         self._stats = dict.fromkeys(
             ('received', 'matched', 'taken', 'replaced', 'dropped', 'unmatched',
-             'time_jumps'), 0)
+             'duplicates', 'time_jumps'), 0)
         self._clear()
 
     def _clear(self) -> None:
@@ -251,6 +259,9 @@ class StereoSynchronizer:
         if stamp < self._newest[index] or (
                 candidate is not None and candidate[0] < stamp == self._newest[index]):
             return self._went_back(index, msg, stamp)
+        if candidate is None and stamp == self._newest[index]:
+            self._duplicate(index, stamp)  # this stamp again: the first one received is used
+            return None
         if candidate is not None:  # the stream went on: a late message
             self._candidates[index] = None
             self._lose('unmatched', index, [candidate[0]])
@@ -268,6 +279,13 @@ class StereoSynchronizer:
             for stamp in stamps:
                 self._on_discard(self._streams[index], stamp)
 
+    def _duplicate(self, index: int, stamp: int) -> None:
+        """Count a message ignored as a duplicate of one with its stamp (and tell
+        on_duplicate)."""
+        self._stats['duplicates'] += 1
+        if self._on_duplicate is not None:
+            self._on_duplicate(self._streams[index], stamp)
+
     def _queue(self, index: int, msg: Any, stamp: int) -> None:
         if stamp <= self._last[index]:
             # Older than (or equal to) a message already used or discarded: can't match.
@@ -277,8 +295,7 @@ class StereoSynchronizer:
         keys = [s for s, _ in queue]
         pos = bisect.bisect_right(keys, stamp)
         if pos and keys[pos - 1] == stamp:
-            queue[pos - 1] = (stamp, msg)  # a duplicate stamp replaces the queued one
-            self._lose('dropped', index, [stamp])
+            self._duplicate(index, stamp)  # the queued one stays
         else:
             queue.insert(pos, (stamp, msg))
         if len(queue) > self.queue_size:
@@ -342,9 +359,11 @@ class StereoSynchronizer:
         candidate = self._candidates[index]
         if candidate is not None and candidate[0] < stamp:
             return self._start_timeline(index, [candidate, (stamp, msg)])
+        if candidate is not None and candidate[0] == stamp:
+            self._duplicate(index, stamp)  # the candidate stays
+            return None
         if candidate is not None:
-            self._lose('unmatched' if candidate[0] != stamp else 'dropped', index,
-                       [candidate[0]])
+            self._lose('unmatched', index, [candidate[0]])
         self._candidates[index] = (stamp, msg)
         active = [i for i in range(len(self._streams)) if self._newest[i] != NO_STAMP]
         if all(self._candidates[i] is not None for i in active):

@@ -1,7 +1,8 @@
 """process_bag on the faults of the offline fault audit: a corrupt chunk in the middle of a bag
 (indexed or not), a frame stamped before 1970, a topic whose type changes between the files of
-a split bag, input topics that cannot be copied or are named like an output, and command lines
-that would lose the input or end in a traceback.
+a split bag, a file of a split bag missing, images recorded twice, input topics that cannot be
+copied or are named like an output, and command lines that would lose the input or end in a
+traceback.
 
 Frames are the 64x48 rendered pair of independent.py, so each test runs in about a second.
 """
@@ -9,6 +10,7 @@ Frames are the 64x48 rendered pair of independent.py, so each test runs in about
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 import struct
 
@@ -19,7 +21,7 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import String
 
 from orstereo_ros import process_bag
-from orstereo_ros.apps.process import STATUS_KEY
+from orstereo_ros.apps.process import DAMAGE_KEY, FAILURES_KEY, STATUS_KEY
 from orstereo_ros.bag.metadata import BagMetadata
 from orstereo_ros.bag.msgdefs import full_definition_text
 from orstereo_ros.bag.reader import BagReader, read_custom_data
@@ -107,31 +109,120 @@ def test_a_frame_stamped_before_1970_is_a_counted_failure_and_later_frames_are_p
 
 
 # -- a topic whose type changes between the files of a split bag ---------------------------------
+@pytest.mark.parametrize('mistyped', [0, 1], ids=['first-file', 'middle-file'])
 def test_messages_of_another_type_on_a_stereo_topic_are_counted_and_never_copied(tmp_path,
-                                                                                capsys):
+                                                                                capsys, mistyped):
     records = stereo_frames(6)
     split = tmp_path / 'rec'  # rosbag2 names, no metadata.yaml: one bag of three files
     split.mkdir()
     per_file = len(records) // 3
     for i in range(3):
         part = records[i * per_file:(i + 1) * per_file]
-        if i == 1:  # another recorder put strings on the left image topic
+        if i == mistyped:  # another recorder put strings on the left image topic
             part = [Record(r.topic, 'std_msgs/msg/String', String(data='not an image'),
                            r.log_time_ns) if r.topic == '/cam/left/image_rect' else r
                     for r in part]
         write_with_mcap(split / f'rec_{i}.mcap', part)
+    with BagReader(split) as reader:  # the type of most messages, whichever file comes first
+        assert reader.topics['/cam/left/image_rect'].type == 'sensor_msgs/msg/Image'
+        assert reader.topics['/cam/left/image_rect'].message_count == 6
     out = tmp_path / 'depth'
     assert process_bag.main([str(split), '-o', str(out), *ARGS]) == 1
     captured = capsys.readouterr()
     assert f'{split}: 4 frames, 4 failures' in captured.out
-    for k in (2, 3):
+    lost = (2 * mistyped, 2 * mistyped + 1)
+    for k in lost:
         assert f'{split}: a std_msgs/msg/String message on /cam/left/image_rect at log time ' \
                f'{T0 + k * PERIOD} ns, a sensor_msgs/msg/Image topic' in captured.err
-    assert '2 right images had no partner' in captured.err
-    assert _stamps(out) == [T0 + i * PERIOD for i in (0, 1, 4, 5)]
-    assert _stamps(out, '/cam/left/image_rect') == [T0 + i * PERIOD for i in (0, 1, 4, 5)]
+    assert f'2 right images had no partner with a matching stamp (first at ' \
+           f'{T0 + lost[0] * PERIOD} ns)' in captured.err
+    kept = [T0 + i * PERIOD for i in range(6) if i not in lost]
+    assert _stamps(out) == kept
+    assert _stamps(out, '/cam/left/image_rect') == kept
     # copied: 4 left images, 6 of each other input; written: 6 outputs of each of the 4 frames
     assert _decodes_whole(out) == 4 + 6 * 3 + 4 * 6
+
+
+# -- a split bag with a file listed in metadata.yaml missing -----------------------------------
+def _split_with_metadata(folder, files: int, frames_per_file: int) -> list[str]:
+    """A bag folder: frames_per_file frames in each '<folder>_<i>.mcap', listed in a
+    metadata.yaml (as rosbag2 writes a split recording)."""
+    folder.mkdir()
+    records = stereo_frames(files * frames_per_file)
+    per_file = len(records) // files
+    names = [f'{folder.name}_{i}.mcap' for i in range(files)]
+    for i, name in enumerate(names):
+        write_with_mcap(folder / name, records[i * per_file:(i + 1) * per_file])
+    meta = BagMetadata(topics=[], relative_file_paths=names, files=[])
+    (folder / 'metadata.yaml').write_text(meta.to_yaml())
+    return names
+
+
+def test_a_missing_file_of_a_split_bag_is_damage_and_the_frames_of_the_others_are_processed(
+        tmp_path, capsys):
+    split = tmp_path / 'rec'
+    _split_with_metadata(split, files=3, frames_per_file=2)
+    (split / 'rec_1.mcap').unlink()  # frames 2 and 3
+    out = tmp_path / 'depth'
+    assert process_bag.main([str(split), '-o', str(out), *ARGS]) == 1
+    captured = capsys.readouterr()
+    missing = (f"{split / 'metadata.yaml'} lists 'rec_1.mcap', which does not exist in "
+               f"{split}: its messages are lost; the other 2 files are read")
+    assert f'{split}: 4 frames, 0 failures' in captured.out
+    assert f'process_bag: {split}: {missing}\n' in captured.err
+    assert 'had no partner' not in captured.err
+    assert _stamps(out) == [T0 + i * PERIOD for i in (0, 1, 4, 5)]
+    marker = read_custom_data(out)
+    assert (marker[STATUS_KEY], marker[DAMAGE_KEY]) == ('input_damaged', missing)
+    assert _decodes_whole(out) == 4 * 4 + 4 * 6  # copied: 4 frames of 4 inputs; 6 outputs each
+
+
+def test_a_split_bag_whose_listed_files_are_all_missing_is_a_clear_error(tmp_path, capsys):
+    split = tmp_path / 'rec'
+    for name in _split_with_metadata(split, files=2, frames_per_file=1):
+        (split / name).unlink()
+    out = tmp_path / 'depth'
+    assert process_bag.main([str(split), '-o', str(out), *ARGS]) == 1
+    assert capsys.readouterr().err == (
+        f"process_bag: {split}: {split / 'metadata.yaml'} lists 'rec_0.mcap', 'rec_1.mcap', "
+        f"none of which exists in {split}\n")
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['rec']
+
+
+# -- images recorded twice -----------------------------------------------------------------------
+def test_duplicate_images_are_processed_once_and_named_without_counting_failures(tmp_path,
+                                                                                 capsys):
+    records = stereo_frames(6)  # per frame: left, right, left info, right info
+    # frame 2's left image twice in a row (its set still waiting for the right image); frame
+    # 4's right image again after its set was processed
+    left2 = next(i for i, r in enumerate(records)
+                 if r.topic == '/cam/left/image_rect' and r.log_time_ns == T0 + 2 * PERIOD)
+    right4 = next(i for i, r in enumerate(records)
+                  if r.topic == '/cam/right/image_rect' and r.log_time_ns == T0 + 4 * PERIOD)
+    records = (records[:left2 + 1] + [records[left2]] + records[left2 + 1:right4 + 3]
+               + [records[right4]] + records[right4 + 3:])
+    bag = tmp_path / 'flight.mcap'
+    write_with_mcap(bag, records)
+    out = tmp_path / 'depth.mcap'
+    report = tmp_path / 'summary.json'
+    assert process_bag.main([str(bag), '-o', str(out), '--summary', str(report), *ARGS]) == 1
+    captured = capsys.readouterr()
+    assert f'{bag}: 6 frames, 0 failures, 2 duplicate images ignored, ' in captured.out
+    assert f'process_bag: {bag}: 1 duplicate left images (same stamp) ignored (first at ' \
+           f'{T0 + 2 * PERIOD} ns): each frame was processed once\n' in captured.err
+    assert f'process_bag: {bag}: 1 duplicate right images (same stamp) ignored (first at ' \
+           f'{T0 + 4 * PERIOD} ns): each frame was processed once\n' in captured.err
+    assert 'had no partner' not in captured.err
+    assert _stamps(out) == [T0 + i * PERIOD for i in range(6)]
+    marker = read_custom_data(out)
+    assert (marker[STATUS_KEY], marker[FAILURES_KEY]) == ('complete', '0')
+    bag_report = json.loads(report.read_text())['bags'][0]
+    assert (bag_report['status'], bag_report['frames'], bag_report['failures']) == ('done', 6, 0)
+    assert 'duplicate left images' in bag_report['error']
+    with BagReader(out) as reader:  # the inputs are copied as recorded, duplicates included
+        assert reader.topics['/cam/left/image_rect'].message_count == 7
+        assert reader.topics['/cam/right/image_rect'].message_count == 7
 
 
 # -- input topics that cannot be copied, or are named like an output -----------------------------

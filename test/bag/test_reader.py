@@ -8,6 +8,7 @@ import struct
 import pytest
 from mcap.reader import make_reader
 
+from orstereo_ros.bag.metadata import BagMetadata
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import BagError
@@ -88,13 +89,59 @@ def test_reader_rejects_a_file_that_is_not_mcap(tmp_path):
         BagReader(path)
 
 
-def test_reader_names_missing_files_listed_in_metadata(tmp_path, stereo_messages):
+def _split_bag(folder, stereo_messages):
+    """A bag folder of three files, frame i (6 messages) in '<folder>_<i>.mcap', and a
+    metadata.yaml listing them."""
+    folder.mkdir()
+    names = [f'{folder.name}_{i}.mcap' for i in range(3)]
+    for i, name in enumerate(names):
+        with BagWriter(folder / name) as writer:
+            for topic, msg in stereo_messages[i * 6:(i + 1) * 6]:
+                writer.write(topic, msg)
+    meta = BagMetadata(topics=[], relative_file_paths=names, files=[])
+    (folder / 'metadata.yaml').write_text(meta.to_yaml())
+    return names
+
+
+def test_a_listed_file_missing_is_damage_and_the_other_files_are_read(tmp_path,
+                                                                      stereo_messages):
     bag = tmp_path / 'flight'
-    with BagWriter(bag) as writer:
+    _split_bag(bag, stereo_messages)
+    (bag / 'flight_1.mcap').unlink()
+    missing = (f"{bag / 'metadata.yaml'} lists 'flight_1.mcap', which does not exist in {bag}: "
+               f"its messages are lost; the other 2 files are read")
+    frames = [T0, T0 + 200_000_000]  # frames 0 and 2 (stereo_messages: 100 ms apart)
+    with BagReader(bag, on_error='skip') as reader:
+        assert [p.name for p in reader.files] == ['flight_0.mcap', 'flight_2.mcap']
+        assert [str(e) for e in reader.damage] == [missing]
+        assert reader.message_count == 12
+        assert [m.log_time_ns for m in reader.messages('/left/image_rect')] == frames
+        assert [str(e) for e in reader.errors] == [missing]
+    # on_error='raise': the missing file is raised after every message of the others.
+    got = []
+    with BagReader(bag) as reader, pytest.raises(BagError) as info:
+        for m in reader.messages():
+            got.append(m.log_time_ns)
+    assert str(info.value) == missing
+    assert len(got) == 12 and sorted(set(got)) == frames
+
+
+def test_every_listed_file_missing_is_a_clear_error(tmp_path, stereo_messages):
+    single = tmp_path / 'single'
+    with BagWriter(single) as writer:
         writer.write(*stereo_messages[0])
-    (bag / 'flight_0.mcap').unlink()
-    with pytest.raises(BagError, match=r"metadata.yaml lists 'flight_0.mcap', which does not"):
+    (single / 'single_0.mcap').unlink()
+    with pytest.raises(BagError) as info:
+        BagReader(single)
+    assert str(info.value) == (f"{single / 'metadata.yaml'} lists 'single_0.mcap', which does "
+                               f"not exist in {single}")
+    bag = tmp_path / 'flight'
+    for name in _split_bag(bag, stereo_messages):
+        (bag / name).unlink()
+    with pytest.raises(BagError) as info:
         BagReader(bag)
+    assert str(info.value) == (f"{bag / 'metadata.yaml'} lists 'flight_0.mcap', "
+                               f"'flight_1.mcap', 'flight_2.mcap', none of which exists in {bag}")
 
 
 def test_reader_reports_an_undecodable_payload_with_topic_and_type(tmp_path):

@@ -109,6 +109,32 @@ def test_queue_overflow_drops_the_oldest_and_counts_it():
     assert sync.take(timeout=0).left_image == 3
 
 
+@pytest.mark.parametrize('cached', [False, True], ids=['strict', 'cached-camera-info'])
+def test_a_stamp_received_twice_is_a_duplicate_used_once_and_never_unmatched(cached):
+    lost, duplicates = [], []
+    sync = StereoSynchronizer(cache_camera_info=cached,
+                              on_discard=lambda stream, stamp: lost.append((stream, stamp)),
+                              on_duplicate=lambda stream, stamp: duplicates.append((stream,
+                                                                                    stamp)))
+    out = []
+    for t in (0, 100, 200):
+        for stream in STREAMS:
+            out += sync.feed(stream, _image(t), t * MS)
+            if (stream, t) in (('left_image', 100), ('right_info', 200)):
+                # again while its set waits for a partner, and after its set was formed
+                out += sync.feed(stream, _image(t), t * MS)
+    out += sync.feed('right_image', _image(200), 200 * MS)  # after its set was formed
+    out += sync.drain()
+    assert [s.stamp_ns // MS for s in out] == [0, 100, 200]
+    expected = [('left_image', 100 * MS), ('right_image', 200 * MS)]
+    if not cached:  # camera_infos are matched streams too
+        expected.insert(1, ('right_info', 200 * MS))
+    assert duplicates == expected and lost == []
+    stats = sync.stats
+    assert (stats['duplicates'], stats['unmatched'], stats['dropped'], stats['queued']) == \
+        (len(expected), 0, 0, 0)
+
+
 def test_latest_set_wins_and_replaced_sets_are_counted():
     sync = StereoSynchronizer()
     feed(sync, all_streams([0, 10, 20]))
