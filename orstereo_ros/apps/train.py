@@ -135,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--soft-fraction', type=float, default=d.soft_fraction,
                    help='refine steps on a softened pair: both images downsized 1.5-4x and '
                         'upsampled back, as phase 2 sees an upsampled or blurry full-size pair')
+    p.add_argument('--zoom-fraction', type=float, default=d.zoom_fraction,
+                   help='refine steps on a zoomed pair: a crop upsampled 1.5-4x, disparities '
+                        'too, as a phase-2 patch at 4K sees structures larger than training')
     p.add_argument('--seed', type=int, default=d.seed)
     return p
 
@@ -162,7 +165,8 @@ def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
                           channels_last=not a.no_channels_last, cache_dir=a.cache,
                           real_fraction=a.real_fraction, real_pairs=tuple(a.real_pairs),
                           self_start_fraction=a.self_start_fraction,
-                          soft_fraction=a.soft_fraction, seed=a.seed)
+                          soft_fraction=a.soft_fraction, zoom_fraction=a.zoom_fraction,
+                          seed=a.seed)
         trainer = Trainer(cfg)
     except (ValueError, CheckpointError) as err:  # bad settings or checkpoint: no traceback
         p.error(str(err))

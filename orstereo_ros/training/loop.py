@@ -53,6 +53,7 @@ LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd',
 VAL_FIELDS = ('val-full-epe', 'val-refine-epe', 'val-init-epe')
 SELF_START_FACTOR = 2  # a self-started refine step refines phase 1 of the pair at 1/2 size
 SOFT_FACTORS = (1.5, 4.0)  # a softened pair is downsized by a factor drawn in this range
+ZOOM_FACTORS = (1.5, 4.0)  # a zoomed pair is a crop upsampled by a factor drawn in this range
 
 
 @dataclass
@@ -91,10 +92,11 @@ class TrainConfig:
     real_pairs: tuple[str, ...] = ()  # their scene paths (empty: real_pairs.default_real_pairs)
     self_start_fraction: float = 0.0  # refine steps started from the model's own half-size phase 1
     soft_fraction: float = 0.0  # refine steps on a softened pair (downsized, upsampled back)
+    zoom_fraction: float = 0.0  # refine steps on a zoomed pair (a crop upsampled, disparity too)
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ('real_fraction', 'self_start_fraction', 'soft_fraction'):
+        for name in ('real_fraction', 'self_start_fraction', 'soft_fraction', 'zoom_fraction'):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f'{name} must be in [0, 1], got {getattr(self, name)}')
         side = SELF_START_FACTOR * SIZE_MULTIPLE
@@ -137,6 +139,36 @@ def softened(batch: dict[str, torch.Tensor], factor: float) -> dict[str, torch.T
     left, right = soft(batch['left']), soft(batch['right'])
     return {**batch, 'left': left, 'right': right,
             'warped': warp_by_disparity(right, batch['d_init'])[0]}
+
+
+def zoomed(batch: dict[str, torch.Tensor], factor: float, rng: np.random.Generator
+           ) -> dict[str, torch.Tensor]:
+    """The batch upsampled by `factor` (images and start bilinear, disparities x factor; the
+    GT and its masks nearest, as evaluate --scale), then cropped back to its size at a random
+    place: what a phase-2 patch at 4K or --scale k sees, structures and disparities `factor`
+    times those of training. The right image is warped by the start before the crop, so the
+    warped view holds what lies left of the window."""
+    h, w = batch['left'].shape[-2:]
+    big = (max(h, round(h * factor)), max(w, round(w * factor)))
+    top, left0 = int(rng.integers(0, big[0] - h + 1)), int(rng.integers(0, big[1] - w + 1))
+    scale = big[1] / w
+
+    def up(x: torch.Tensor, nearest: bool = False) -> torch.Tensor:
+        mode = {'mode': 'nearest'} if nearest else {'mode': 'bilinear', 'align_corners': False}
+        return F.interpolate(x.float(), size=big, **mode)
+
+    def crop(x: torch.Tensor) -> torch.Tensor:
+        return x[..., top:top + h, left0:left0 + w].contiguous()
+
+    d_init = up(batch['d_init']) * scale
+    out = dict(batch)
+    out.update(left=crop(up(batch['left'])), right=crop(up(batch['right'])),
+               warped=crop(warp_by_disparity(up(batch['right']), d_init)[0]),
+               d_init=crop(d_init), o_init=crop(up(batch['o_init'])),
+               disp=crop(up(batch['disp'], nearest=True) * scale))
+    for key in ('valid', 'occluded'):
+        out[key] = crop(up(batch[key], nearest=True)).to(batch[key].dtype)
+    return out
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -336,6 +368,12 @@ class Trainer:
                         and self.rng.random() < cfg.soft_fraction:
                     batch = softened(batch, float(self.rng.uniform(*SOFT_FACTORS)))
                     mode = f'{mode}-soft'
+                # Drawn only when on, as above.
+                if mode != 'full' and cfg.zoom_fraction > 0 \
+                        and self.rng.random() < cfg.zoom_fraction:
+                    batch = batch_to(zoomed(batch, float(self.rng.uniform(*ZOOM_FACTORS)),
+                                            self.rng), self.device, cfg.channels_last)
+                    mode = f'{mode}-zoom'
                 lr = lr_at(self.step, cfg)
                 for g in self.opt.param_groups:
                     g['lr'] = lr

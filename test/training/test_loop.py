@@ -4,6 +4,7 @@ import csv
 import json
 import signal
 
+import numpy as np
 import pytest
 import torch
 
@@ -18,6 +19,7 @@ from orstereo_ros.training.loop import (
     self_started,
     softened,
     upsampled_phase1,
+    zoomed,
 )
 
 
@@ -145,6 +147,28 @@ def test_softened_steps_refine_a_blurred_pair_from_the_same_start(tmp_path):
         assert [r['mode'] for r in csv.DictReader(f)] == ['refine-soft'] * 2
     with pytest.raises(ValueError, match='soft_fraction'):
         _cfg(tmp_path, 2, soft_fraction=1.5)
+
+
+def test_zoomed_steps_refine_a_crop_upsampled_with_its_disparities(tmp_path):
+    sample = SampleConfig(height=64, width=96, max_disparity=24)
+    batch = {k: v[None] for k, v in make_sample(5, sample).items()}
+    zoom = zoomed(batch, 2.0, np.random.default_rng(0))
+    for key in batch:
+        assert zoom[key].shape == batch[key].shape and zoom[key].dtype == batch[key].dtype
+    # Disparities are those of a pair twice the size: the GT's largest doubles or nearly.
+    assert 1.5 * batch['disp'].max() < zoom['disp'].max() <= 2.0 * batch['disp'].max() + 1e-4
+    # The warped view is the whole upsampled right image warped by the start, then cropped:
+    # where the start is right, it matches the left crop as well as the original pair does.
+    def mismatch(b):
+        good = b['valid'] & ~b['occluded'] & ((b['d_init'] - b['disp']).abs() < 0.5)
+        return float((b['left'] - b['warped']).abs().mean(1, keepdim=True)[good].mean())
+    assert mismatch(zoom) < 1.5 * mismatch(batch) + 0.01
+    trainer = Trainer(_cfg(tmp_path, 2, refine_fraction=1.0, zoom_fraction=1.0))
+    trainer.run()
+    with (tmp_path / 'log.csv').open() as f:
+        assert [r['mode'] for r in csv.DictReader(f)] == ['refine-zoom'] * 2
+    with pytest.raises(ValueError, match='zoom_fraction'):
+        _cfg(tmp_path, 2, zoom_fraction=-0.1)
 
 
 def test_self_starts_need_crop_sides_the_half_size_phase_1_can_take(tmp_path):
