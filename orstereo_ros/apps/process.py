@@ -638,19 +638,18 @@ def _add_failures(summary: ProcessSummary, run: _BagRun, damage: list[BagError],
     messages (the first few named), damage; and name the duplicate images ignored (no
     failures: their frame was processed once). In a window, only the images stamped inside it."""
     for stream, name in (('left_image', 'left'), ('right_image', 'right')):
-        stamps = sorted(s for s in run.unmatched[stream] if inside.holds(s))
-        if stamps:
-            summary.failures += len(stamps)
+        unmatched = sorted(s for s in run.unmatched[stream] if inside.holds(s))
+        duplicates = sorted(s for s in run.duplicates[stream] if inside.holds(s))
+        summary.failures += len(unmatched)
+        summary.duplicates += len(duplicates)
+        if unmatched:
             summary.errors.append(
-                f'{len(stamps)} {name} images had no partner with a matching stamp '
-                f'(first at {stamps[0]} ns); use --slop to pair approximately')
-    for stream, name in (('left_image', 'left'), ('right_image', 'right')):
-        stamps = sorted(s for s in run.duplicates[stream] if inside.holds(s))
-        if stamps:
-            summary.duplicates += len(stamps)
+                f'{len(unmatched)} {name} images had no partner with a matching stamp '
+                f'(first at {unmatched[0]} ns); use --slop to pair approximately')
+        if duplicates:
             summary.errors.append(
-                f'{len(stamps)} duplicate {name} images (same stamp) ignored (first at '
-                f'{stamps[0]} ns): each frame was processed once')
+                f'{len(duplicates)} duplicate {name} images (same stamp) ignored (first at '
+                f'{duplicates[0]} ns): each frame was processed once')
     if summary.camera_info_missing:
         summary.errors.append(f'{summary.camera_info_missing} frames had no camera_info: '
                               f'written without depth and cloud (f = t = 0)')
