@@ -32,8 +32,11 @@ def _values(peer: Peer, name: str) -> dict[str, str] | None:
 
 
 def _start_inference(ros, ns: str, slow: tuple[str, ...] = SLOW,
-                     size: tuple[int, int] = (120, 160)) -> tuple[NodeProcess, Peer, set[int]]:
-    """The node in a subprocess with one set in its engine; returns the stamps sent."""
+                     size: tuple[int, int] = (240, 320)) -> tuple[NodeProcess, Peer, set[int]]:
+    """The node in a subprocess with one set in its engine; returns the stamps sent. The
+    default size gives seconds of inference even on an idle machine, so that the set is still
+    in flight when the 1 Hz diagnostics first show it matched (under 300 KB: best-effort
+    safe)."""
     node = NodeProcess(ns, *slow, domain=ROS_DOMAIN_ID)
     peer = ros.peer(ns)
     node.wait_ready()
@@ -71,7 +74,7 @@ def test_sigint_during_inference_publishes_the_set_in_flight_then_exits_0(ros):
             node.proc.kill()
         ros.stop(peer)
     assert rc == 0, node.log
-    assert _stamp(out[0]) in sent and out[0].image.width == 160
+    assert _stamp(out[0]) in sent and out[0].image.width == 320
     assert 'SIGINT: finishing the stereo set in flight' in node.log
     for bad in ('context is invalid', 'processing failed', 'Traceback'):
         assert bad not in node.log
@@ -80,7 +83,7 @@ def test_sigint_during_inference_publishes_the_set_in_flight_then_exits_0(ros):
 @pytest.mark.parametrize('second', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_a_second_signal_during_inference_exits_0_at_once_without_the_set(ros, second):
     ns = fresh_namespace()
-    node, peer, _ = _start_inference(ros, ns, SLOWER, (240, 320))  # under 300 KB: best-effort safe
+    node, peer, _ = _start_inference(ros, ns, SLOWER)
     try:
         node.proc.send_signal(signal.SIGINT)
         time.sleep(0.3)
