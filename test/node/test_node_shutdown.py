@@ -38,24 +38,29 @@ def _start_inference(ros, ns: str, slow: tuple[str, ...] = SLOW,
     in flight when the 1 Hz diagnostics first show it matched (under 300 KB: best-effort
     safe)."""
     node = NodeProcess(ns, *slow, domain=ROS_DOMAIN_ID)
-    peer = ros.peer(ns)
-    node.wait_ready()
-    peer.listen('disparity')
-    wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
-               20.0, 'lazy node subscribed')
-    msgs = pair_messages(rendered(6, *size))
-    name = f'{ns}/stereo_node: stereo'
-    sent = set()
-    for _ in range(10):  # the node may match the peer's writers after the peer matched
-        sent.add(peer.send(msgs))
-        try:
-            wait_until(lambda: int((_values(peer, name) or {}).get('sets matched', 0)) >= 1,
-                       3.0, 'set matched')
-            break
-        except TimeoutError:
-            continue
-    values = _values(peer, name)
-    assert values is not None and values['sets processed'] == '0', node.log
+    try:
+        peer = ros.peer(ns)
+        node.wait_ready()
+        peer.listen('disparity')
+        wait_until(lambda: all(p.get_subscription_count() for p in peer.inputs.values()),
+                   20.0, 'lazy node subscribed')
+        msgs = pair_messages(rendered(6, *size))
+        name = f'{ns}/stereo_node: stereo'
+        sent = set()
+        for _ in range(10):  # the node may match the peer's writers after the peer matched
+            sent.add(peer.send(msgs))
+            try:
+                wait_until(lambda: int((_values(peer, name) or {}).get('sets matched', 0)) >= 1,
+                           3.0, 'set matched')
+                break
+            except TimeoutError:
+                continue
+        values = _values(peer, name)
+        assert values is not None and values['sets processed'] == '0', node.log
+    except BaseException:
+        node.proc.kill()  # never left running: it would answer later tests in the domain
+        node.proc.wait()
+        raise
     return node, peer, sent
 
 
@@ -65,7 +70,7 @@ def _stamp(msg) -> int:
 
 def test_sigint_during_inference_publishes_the_set_in_flight_then_exits_0(ros):
     ns = fresh_namespace()
-    node, peer, sent = _start_inference(ros, ns)
+    node, peer, sent = _start_inference(ros, ns, SLOWER)
     try:
         rc = node.stop(signal.SIGINT, timeout=60.0)
         out = peer.outputs['disparity'].wait(1, timeout=5.0)
