@@ -155,8 +155,14 @@ def test_zoomed_steps_refine_a_crop_upsampled_with_its_disparities(tmp_path):
     zoom = zoomed(batch, 2.0, np.random.default_rng(0))
     for key in batch:
         assert zoom[key].shape == batch[key].shape and zoom[key].dtype == batch[key].dtype
-    # Disparities are those of a pair twice the size: the GT's largest doubles or nearly.
-    assert 1.5 * batch['disp'].max() < zoom['disp'].max() <= 2.0 * batch['disp'].max() + 1e-4
+    # The GT is that of the zoomed pair: the right crop warped by it matches the left crop
+    # (where the match stays inside the crop) as well as in the original pair; a GT left at
+    # the original scale would not (0.11 against 0.04 here).
+    def gt_mismatch(b):
+        warped, inside = warp_by_disparity(b['right'], b['disp'])
+        good = b['valid'] & ~b['occluded'] & (inside > 0)
+        return float((b['left'] - warped).abs().mean(1, keepdim=True)[good].mean())
+    assert gt_mismatch(zoom) < 1.5 * gt_mismatch(batch) + 0.01
     # The warped view is the whole upsampled right image warped by the start, then cropped:
     # where the start is right, it matches the left crop as well as the original pair does.
     def mismatch(b):
