@@ -157,13 +157,14 @@ def zoomed(batch: dict[str, torch.Tensor], factor: float, rng: np.random.Generat
         mode = {'mode': 'nearest'} if nearest else {'mode': 'bilinear', 'align_corners': False}
         return F.interpolate(x.float(), size=big, **mode)
 
-    def crop(x: torch.Tensor) -> torch.Tensor:
-        return x[..., top:top + h, left0:left0 + w].contiguous()
+    def crop(x: torch.Tensor) -> torch.Tensor:  # a view: the caller's batch_to copies it
+        return x[..., top:top + h, left0:left0 + w]
 
     d_init = up(batch['d_init']) * scale
+    right = up(batch['right'])
     out = dict(batch)
-    out.update(left=crop(up(batch['left'])), right=crop(up(batch['right'])),
-               warped=crop(warp_by_disparity(up(batch['right']), d_init)[0]),
+    out.update(left=crop(up(batch['left'])), right=crop(right),
+               warped=crop(warp_by_disparity(right, d_init)[0]),
                d_init=crop(d_init), o_init=crop(up(batch['o_init'])),
                disp=crop(up(batch['disp'], nearest=True) * scale))
     for key in ('valid', 'occluded'):
