@@ -14,12 +14,13 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, Literal, NamedTuple
 
+import numpy as np
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Schema, Statistics
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import get_chunk_data_stream
 
 from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata
 from orstereo_ros.bag.msgdefs import interface_file, message_class
@@ -38,6 +39,12 @@ MAGIC = b'\x89MCAP0\r\n'
 _OPCODES = frozenset(int(op) for op in Opcode)
 _USER_OPCODES = 0x80  # 0x80..0xff are user records, which readers skip
 _FOOTER_RECORD = 9 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+_FOOTER_HEAD = bytes([Opcode.FOOTER]) + (_FOOTER_RECORD - 9).to_bytes(8, 'little')
+_SUMMARY_OPCODES = frozenset({Opcode.SCHEMA, Opcode.CHANNEL, Opcode.STATISTICS, Opcode.CHUNK_INDEX,
+                              Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
+                              Opcode.SUMMARY_OFFSET, Opcode.FOOTER})
+_CHUNK_HEAD = 9 + 40 + 32  # record head, chunk fields and a compression name of <= 32 bytes
+_SYNC_BLOCK = 1 << 20  # bytes read at a time when a scan resynchronises after a corrupt record
 _SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
 
 
@@ -227,7 +234,7 @@ class _McapFile:
         except Exception:  # noqa: BLE001  (any failure here means: no usable summary)
             self.summary = None
         try:
-            crc_damage = self._summary_crc_damage()
+            crc_damage = self._summary_damage()
         except OSError:  # unreadable here: the scan below meets it and names it
             crc_damage, self.summary = None, None
         if crc_damage is not None:
@@ -254,20 +261,40 @@ class _McapFile:
                 pass
             self.damage = self.damage or crc_damage
 
-    def _summary_crc_damage(self) -> BagError | None:
-        """The damage when the summary section fails the footer's summary_crc (the CRC32 of
-        the summary and of the footer up to the CRC; 0 means none was written), else None."""
-        footer_offset = self.size - len(MAGIC) - _FOOTER_RECORD
-        if footer_offset < len(MAGIC):
+    def _tail_footer(self) -> bytes | None:
+        """The FOOTER record at the end of the file, when it is there and the magic follows."""
+        offset = self.size - len(MAGIC) - _FOOTER_RECORD
+        if offset < len(MAGIC):
             return None
-        self.stream.seek(footer_offset)
+        self.stream.seek(offset)
         tail = self.stream.read(_FOOTER_RECORD + len(MAGIC))
-        footer = tail[:_FOOTER_RECORD]
-        if len(tail) != _FOOTER_RECORD + len(MAGIC) or tail[_FOOTER_RECORD:] != MAGIC or \
-                footer[0] != Opcode.FOOTER:
+        if tail[:len(_FOOTER_HEAD)] != _FOOTER_HEAD or tail[_FOOTER_RECORD:] != MAGIC:
+            return None
+        return tail[:_FOOTER_RECORD]
+
+    def _summary_damage(self) -> BagError | None:
+        """The damage when the footer's summary_start is outside the records or not at a
+        summary record, or the summary section fails the footer's summary_crc (the CRC32 of
+        the summary and of the footer up to the CRC; 0 means none was written), else None."""
+        footer = self._tail_footer()
+        if footer is None:
             return None  # no intact footer: the scan names the damage
+        footer_offset = self.size - len(MAGIC) - _FOOTER_RECORD
         _, _, start, _, expected = struct.unpack('<BQQQI', footer)
-        if expected == 0 or not 0 < start <= footer_offset:
+        if start == 0:
+            return None  # no summary section
+        scanned = 'the records were scanned instead'
+        if not len(MAGIC) <= start <= footer_offset:
+            what = (f'FOOTER record with a summary_start ({start}) outside the records '
+                    f'({scanned})')
+            return self._damaged(footer_offset, what)
+        self.stream.seek(start)
+        opcode = self.stream.read(1)[0]
+        if opcode not in _SUMMARY_OPCODES:
+            what = (f'FOOTER record with a summary_start ({start}) at a {_opcode_name(opcode)} '
+                    f'record, not at the summary section ({scanned})')
+            return self._damaged(footer_offset, what)
+        if expected == 0:
             return None
         self.stream.seek(start)
         crc, left = 0, footer_offset - start
@@ -280,7 +307,7 @@ class _McapFile:
         if crc == expected:
             return None
         what = (f'summary section fails its CRC check (footer {expected:#010x}, computed '
-                f'{crc:#010x}; the records were scanned instead)')
+                f'{crc:#010x}; {scanned})')
         return self._damaged(start, what)
 
     def _has_messages(self) -> bool:
@@ -305,11 +332,12 @@ class _McapFile:
             type_hash=channel.metadata.get('topic_type_hash', ''))
 
     # -- low level -------------------------------------------------------------------------------
-    def _damaged(self, offset: int, what: str) -> BagError:
-        return BagError(f'{self.path}: {what} at byte offset {offset} (file size {self.size})')
+    def _damaged(self, offset: int, what: str, kind: type[BagError] = BagError) -> BagError:
+        return kind(f'{self.path}: {what} at byte offset {offset} (file size {self.size})')
 
     def _read_record(self, offset: int) -> tuple[int, bytes, int]:
-        """(opcode, body, next offset) of the record at offset; BagError when cut or bad."""
+        """(opcode, body, next offset) of the record at offset; BagError when cut or bad
+        (_RecordDamage for a bad opcode or length, after which a scan resynchronises)."""
         self.stream.seek(offset)
         head = self.stream.read(9)
         if len(head) < 9:
@@ -318,18 +346,51 @@ class _McapFile:
         if opcode < _USER_OPCODES and opcode not in _OPCODES:
             what = (f'invalid record opcode {opcode:#04x} (not an MCAP record: garbage or '
                     f'overwritten data)')
-            raise self._damaged(offset, what)
+            raise self._damaged(offset, what, _RecordDamage)
         if length > self.size - offset - 9:
             what = (f'truncated {_opcode_name(opcode)} record (needs {length} bytes, '
                     f'{self.size - offset - 9} left)')
-            raise self._damaged(offset, what)
+            raise self._damaged(offset, what, _RecordDamage)
         return opcode, self.stream.read(length), offset + 9 + length
 
     def _chunk_messages(self, body: bytes, offset: int) -> list[Message]:
-        """Messages of a chunk record body (registers its schemas and channels)."""
+        """Messages of a chunk record body (registers its schemas and channels).
+
+        Its records must fill the uncompressed data exactly; a chunk without a CRC (0) must
+        also decompress to its uncompressed_size and hold only SCHEMA, CHANNEL and MESSAGE
+        records.
+        """
         try:
-            chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-            records = breakup_chunk(chunk, validate_crc=True)
+            chunk = Chunk.read(_ExactStream(io.BytesIO(body)))
+            data_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+            unchecked = chunk.uncompressed_crc == 0
+            if unchecked and size != chunk.uncompressed_size:
+                raise ValueError(f'{size} bytes uncompressed, {chunk.uncompressed_size} '
+                                 f'expected (the chunk has no CRC)')
+            data = data_stream.read(size)
+            records: list[Schema | Channel | Message] = []
+            start = 0
+            while start < size:
+                opcode, length = struct.unpack_from('<BQ', data, start)
+                start, end = start + 9, start + 9 + length
+                if end > size or (opcode == Opcode.MESSAGE and length < 22):
+                    raise ValueError(f'a {_opcode_name(opcode)} record of {length} bytes at '
+                                     f'{start - 9} does not fit in the chunk ({size} bytes)')
+                if opcode == Opcode.MESSAGE:
+                    channel_id, sequence, log_time, publish_time = struct.unpack_from(
+                        '<HIQQ', data, start)
+                    records.append(Message(channel_id=channel_id, sequence=sequence,
+                                           log_time=log_time, publish_time=publish_time,
+                                           data=data[start + 22:end]))
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    stream = _ExactStream(io.BytesIO(data[start:end]))
+                    records.append((Schema if opcode == Opcode.SCHEMA else Channel).read(stream))
+                    if stream.count != length:
+                        raise ValueError(f'a {_opcode_name(opcode)} record of {length} bytes '
+                                         f'at {start - 9} does not match its fields')
+                elif unchecked:
+                    raise ValueError(f'a {_opcode_name(opcode)} record (the chunk has no CRC)')
+                start = end
         except Exception as err:  # noqa: BLE001  (zstd/lz4/CRC/struct errors all mean damage)
             raise self._damaged(offset, f'corrupt chunk ({type(err).__name__}: {err})') from err
         messages = []
@@ -339,9 +400,69 @@ class _McapFile:
             elif isinstance(record, Channel):
                 if record.id not in self.channels:
                     self._add_channel(record)
-            elif isinstance(record, Message):
+            else:
                 messages.append(record)
         return messages
+
+    def _record_messages(self, opcode: int, body: bytes, offset: int) -> list[Message]:
+        """Messages of a record outside chunks: a MESSAGE's, none for the others (a SCHEMA or
+        CHANNEL is registered). _RecordDamage when its body does not parse."""
+        try:
+            stream = _ExactStream(io.BytesIO(body))
+            if opcode == Opcode.MESSAGE:
+                return [Message.read(stream, len(body))]
+            if opcode == Opcode.SCHEMA:
+                schema = Schema.read(stream)
+                self.schemas.setdefault(schema.id, schema)
+            elif opcode == Opcode.CHANNEL:
+                channel = Channel.read(stream)
+                if channel.id not in self.channels:
+                    self._add_channel(channel)
+        except Exception as err:  # noqa: BLE001  (struct/utf-8/short reads: a corrupt record)
+            what = f'unreadable {_opcode_name(opcode)} record ({type(err).__name__}: {err})'
+            raise self._damaged(offset, what, _RecordDamage) from err
+        return []
+
+    def _chunk_at(self, offset: int, head: bytes | None = None
+                  ) -> tuple[list[Message], int] | None:
+        """(messages, next offset) of an intact chunk whose record starts at offset, whatever
+        its opcode byte: its length fits in the file, its fields frame that length and it
+        decodes (CRC included); else None. head: the _CHUNK_HEAD bytes there, if read."""
+        if head is None:
+            self.stream.seek(offset)
+            head = self.stream.read(_CHUNK_HEAD)
+        length = int.from_bytes(head[1:9], 'little')
+        if length > self.size - offset - 9 or not _chunk_framed(head[9:], length):
+            return None
+        self.stream.seek(offset + 9)
+        try:
+            return self._chunk_messages(self.stream.read(length), offset), offset + 9 + length
+        except BagError:
+            return None
+
+    def _resync(self, start: int) -> tuple[int, str] | None:
+        """(offset, record name) where a scan goes on after a corrupt record: the first intact
+        CHUNK record at or after `start` (`_chunk_at`), else the FOOTER record at the
+        end of the file when it is intact and at or after `start`; None when neither is there.
+
+        The file is read in blocks of _SYNC_BLOCK bytes (and the head of the next one), whose
+        candidates are found with numpy (`_framed_chunks`), so memory stays bounded by the
+        block and the largest candidate chunk, and no Python loop runs per byte.
+        """
+        footer = self.size - len(MAGIC) - _FOOTER_RECORD
+        end = footer if footer >= start and self._tail_footer() is not None else self.size
+        pos = start
+        while pos < end:
+            self.stream.seek(pos)
+            block = self.stream.read(min(_SYNC_BLOCK, end - pos) + _CHUNK_HEAD)
+            limit = min(_SYNC_BLOCK, end - pos, len(block))
+            if limit <= 0:
+                break
+            for i in _framed_chunks(block, limit, self.size - pos):
+                if self._chunk_at(pos + i, block[i:i + _CHUNK_HEAD]) is not None:
+                    return pos + i, 'CHUNK'
+            pos += limit
+        return (footer, 'FOOTER') if end == footer else None
 
     def _scan_messages(self, wanted: set[int] | None,
                        on_corrupt: Callable[[BagError], None] | None = None
@@ -349,52 +470,83 @@ class _McapFile:
         """Sequential record scan: (message, record offset) until the footer or the damage.
 
         Counts messages per channel on the first scan; stores the first damage in self.damage.
-        A chunk that does not decode (CRC, compression) inside an intact record ends the scan,
-        unless on_corrupt is given (it hears of the chunk, and the scan goes on after it); the
-        first scan always goes on, so that the channels and counts after such a chunk are known.
+        Damage that the scan can go on after: a chunk that does not decode (CRC, compression)
+        inside an intact record; a corrupt record (a bad opcode, a length that does not fit or
+        frame a chunk, a body that does not parse), read when only its opcode is wrong (the
+        rest is an intact chunk, `_chunk_at`), else skipped to the next intact CHUNK or the
+        FOOTER (`_resync`; the error names the bytes skipped). It ends the scan unless
+        on_corrupt is given (it hears of the damage, and the scan goes on after it); the first
+        scan always goes on, so that the channels and counts after the damage are known. A
+        corrupt record with nothing intact after it ends every scan.
         """
         first = not self._scanned
-        offset = len(MAGIC)
+        offset = resume = len(MAGIC)  # resume: where a resync searches from
+
+        def corrupt(err: BagError) -> None:
+            if not first and on_corrupt is None:
+                raise err
+            if first:
+                self.damage = self.damage or err
+            if on_corrupt is not None:
+                on_corrupt(err)
+
         try:
             while True:
-                opcode, body, next_offset = self._read_record(offset)
-                if offset == len(MAGIC) and opcode != Opcode.HEADER:
-                    what = (f'expected the HEADER record after the magic, found a '
-                            f'{_opcode_name(opcode)} record')
-                    raise self._damaged(offset, what)
-                if opcode == Opcode.FOOTER:
-                    if self.stream.read(len(MAGIC)) != MAGIC:
-                        raise self._damaged(next_offset, 'truncated: no closing magic after '
-                                            'the FOOTER record')
-                    break
-                if opcode == Opcode.SCHEMA:
-                    record = Schema.read(ReadDataStream(io.BytesIO(body)))
-                    self.schemas.setdefault(record.id, record)
-                elif opcode == Opcode.CHANNEL:
-                    record = Channel.read(ReadDataStream(io.BytesIO(body)))
-                    if record.id not in self.channels:
-                        self._add_channel(record)
-                elif opcode in (Opcode.MESSAGE, Opcode.CHUNK):
-                    if opcode == Opcode.MESSAGE:
-                        msgs = [Message.read(ReadDataStream(io.BytesIO(body)), len(body))]
-                    else:
+                try:
+                    opcode, body, next_offset = self._read_record(offset)
+                    if offset == len(MAGIC) and opcode != Opcode.HEADER:
+                        what = (f'expected the HEADER record after the magic, found a '
+                                f'{_opcode_name(opcode)} record')
+                        raise self._damaged(offset, what)
+                    if opcode == Opcode.FOOTER:
+                        magic = self.stream.read(len(MAGIC))
+                        if magic == MAGIC:
+                            break
+                        if len(magic) < len(MAGIC):
+                            raise self._damaged(next_offset, 'truncated: no closing magic after '
+                                                'the FOOTER record')
+                        raise self._damaged(offset, 'FOOTER record not followed by the '
+                                            'closing magic', _RecordDamage)
+                    framed = _chunk_framed(body, len(body))
+                    if opcode == Opcode.CHUNK and not framed:
+                        what = (f'corrupt CHUNK record (its length, {len(body)}, does not '
+                                f'match its fields)')
+                        raise self._damaged(offset, what, _RecordDamage)
+                    if framed and opcode != Opcode.CHUNK:
+                        what = f'{_opcode_name(opcode)} record with the fields of a chunk'
+                        raise self._damaged(offset, what, _RecordDamage)
+                    msgs = self._record_messages(opcode, body, offset)
+                    if opcode == Opcode.CHUNK:
                         try:
                             msgs = self._chunk_messages(body, offset)
                         except BagError as err:
-                            if not first and on_corrupt is None:
-                                raise
-                            if first:
-                                self.damage = self.damage or err
-                            if on_corrupt is not None:
-                                on_corrupt(err)
-                            msgs = []
-                    for m in msgs:
-                        if first and m.channel_id in self.channels:
-                            self.channels[m.channel_id].message_count += 1
-                            lo, hi = self.time_range or (m.log_time, m.log_time)
-                            self.time_range = (min(lo, m.log_time), max(hi, m.log_time))
-                        if wanted is None or m.channel_id in wanted:
-                            yield m, offset
+                            corrupt(err)
+                except _RecordDamage as err:
+                    chunk = self._chunk_at(offset)
+                    if chunk is not None:  # a corrupt opcode: the rest is an intact chunk
+                        corrupt(BagError(f'{err}; the record is an intact chunk otherwise, and '
+                                         f'is read'))
+                        (msgs, next_offset), opcode = chunk, Opcode.CHUNK
+                    else:
+                        found = self._resync(resume)
+                        if found is None:
+                            raise
+                        sync, name = found
+                        where = (f'{sync - offset} bytes skipped' if sync > offset else
+                                 'inside the record before it, whose length is wrong')
+                        corrupt(BagError(f'{err}; the scan goes on at the {name} record at '
+                                         f'byte offset {sync} ({where})'))
+                        offset = resume = sync
+                        continue
+                for m in msgs:
+                    if first and m.channel_id in self.channels:
+                        self.channels[m.channel_id].message_count += 1
+                        lo, hi = self.time_range or (m.log_time, m.log_time)
+                        self.time_range = (min(lo, m.log_time), max(hi, m.log_time))
+                    if wanted is None or m.channel_id in wanted:
+                        yield m, offset
+                # A record whose length is not checked may hide the start of the next one.
+                resume = next_offset if opcode == Opcode.CHUNK else offset + 1
                 offset = next_offset
         except BagError as err:
             if first:
@@ -414,6 +566,54 @@ class _McapFile:
         self.stream.close()
 
 
+class _RecordDamage(BagError):
+    """A corrupt record (bad opcode, a length that does not fit): a scan resynchronises."""
+
+
+class _ExactStream(ReadDataStream):
+    """A ReadDataStream that raises on a short read (a field running past its record)."""
+
+    def read(self, length: int) -> bytes:
+        data = super().read(length) if length >= 0 else b''
+        if len(data) != length:
+            raise ValueError(f'a field of {length} bytes runs past the end of its record')
+        return data
+
+
+def _chunk_framed(body: bytes, length: int) -> bool:
+    """Whether a CHUNK body of `length` bytes (body: at least its first 72, if it has as many)
+    is exactly its fields: the compression name and the records' length add up to it."""
+    if length < 40 or len(body) < 32:
+        return False
+    name = int.from_bytes(body[28:32], 'little')
+    if name > 32 or len(body) < 40 + name:
+        return False
+    return 40 + name + int.from_bytes(body[32 + name:40 + name], 'little') == length
+
+
+def _framed_chunks(block: bytes, limit: int, room: int) -> list[int]:
+    """Offsets i < limit in block where a CHUNK record that fits in `room` bytes (those from
+    the block's start to the end of the file) and frames its length could start: its opcode,
+    and fields that pass `_chunk_framed`. Vectorised: no Python loop per byte."""
+    a = np.frombuffer(block + bytes(_CHUNK_HEAD), np.uint8)  # padded: every head is whole
+    at = np.flatnonzero(a[:limit] == Opcode.CHUNK)
+
+    def field(offsets: np.ndarray, size: int) -> np.ndarray:
+        value = np.zeros(len(offsets), np.uint64)
+        for k in range(size):
+            value |= a[offsets + k].astype(np.uint64) << np.uint64(8 * k)
+        return value
+
+    length = field(at + 1, 8)
+    keep = (length >= 40) & (length <= np.uint64(room))
+    at, length = at[keep], length[keep]
+    name = field(at + 37, 4)
+    keep = name <= 32
+    at, length, name = at[keep], length[keep], name[keep]
+    records = field(at + 41 + name.astype(np.int64), 8)
+    return at[records + name + np.uint64(40) == length].tolist()
+
+
 def _opcode_name(opcode: int) -> str:
     try:
         return Opcode(opcode).name
@@ -425,17 +625,20 @@ class BagReader:
     """Read a rosbag2 MCAP bag (file or folder), messages in log-time order.
 
     Works with intact files (through their summary and chunk indexes, so topic and time
-    filters skip whole chunks) and with damaged ones (a sequential scan that stops at the
-    damage; a summary that fails its CRC is not trusted, the file is scanned). Damage is
-    reported as a BagError naming the file and the byte offset, after every message readable
-    before it has been yielded. A file that metadata.yaml lists but that does not exist is
-    damage too: the other files are read, and it is reported after their messages.
+    filters skip whole chunks) and with damaged ones (a sequential scan; a summary that fails
+    its CRC or whose footer points elsewhere is not trusted, the file is scanned). A corrupt
+    record in a scan (bad opcode or length) is skipped to the next intact chunk (or the
+    footer), and the error names the bytes skipped. Damage is reported as a BagError naming
+    the file and the byte offset, after every message readable before it has been yielded. A
+    file that metadata.yaml lists but that does not exist is damage too: the other files are
+    read, and it is reported after their messages.
 
     Args:
         path: '.mcap' file, bag folder with metadata.yaml, or folder of .mcap files.
         on_error: 'raise' the BagError at the damage; 'stop' iteration there and append the
-            error to `errors`; 'skip' a corrupt chunk (through the index, or in a scan when its
-            record is whole), append the error and go on (other damage stops, as 'stop').
+            error to `errors`; 'skip' a corrupt chunk (through the index or in a scan) or a
+            corrupt record in a scan with an intact chunk or footer after it, append the error
+            and go on (other damage stops, as 'stop').
         decoder: 'installed' rclpy classes only; 'schema' decode from the bag's own
             definitions (mcap_ros2 dynamic classes); 'auto' installed when available, else schema.
     """

@@ -56,9 +56,11 @@ def _decodes_whole(bag) -> int:
 
 
 # -- a corrupt chunk costs its own messages ------------------------------------------------------
-@pytest.mark.parametrize('indexed', [True, False])
+@pytest.mark.parametrize(('indexed', 'fault'), [(True, 'payload'), (False, 'payload'),
+                                                (False, 'length'), (False, 'opcode')],
+                         ids=['indexed', 'unindexed', 'unindexed-length', 'unindexed-opcode'])
 def test_a_corrupt_chunk_costs_its_own_frame_and_the_frames_after_it_are_processed(
-        tmp_path, capsys, indexed):
+        tmp_path, capsys, indexed, fault):
     bag = tmp_path / 'flight.mcap'
     with BagWriter(bag, compression='zstd', chunk_size=1000) as writer:  # ~ a message a chunk
         for rec in stereo_frames(6):
@@ -69,8 +71,22 @@ def test_a_corrupt_chunk_costs_its_own_frame_and_the_frames_after_it_are_process
     right = next(c for c in summary.chunk_indexes if c.message_start_time == T0 + 2 * PERIOD
                  and [summary.channels[i].topic for i in c.message_index_offsets] ==
                  ['/cam/right/image_rect'])
+    after = min(c.chunk_start_offset for c in summary.chunk_indexes
+                if c.chunk_start_offset > right.chunk_start_offset)
     middle = right.chunk_start_offset + right.chunk_length // 2
-    data[middle:middle + 16] = bytes(16)  # the chunk of frame 2's right image only
+    if fault == 'payload':
+        data[middle:middle + 16] = bytes(16)  # the chunk of frame 2's right image only
+        damage = (rf'corrupt chunk \(CRCValidationError: .*\) at byte offset '
+                  rf'{right.chunk_start_offset} ')
+    elif fault == 'length':  # its record runs past the end of the file: the scan resyncs
+        data[right.chunk_start_offset + 1:right.chunk_start_offset + 9] = bytes(7) + b'\x01'
+        damage = (rf'truncated CHUNK record \(needs {1 << 56} bytes, \d+ left\) at byte offset '
+                  rf'{right.chunk_start_offset} \(file size \d+\); the scan goes on at the CHUNK '
+                  rf'record at byte offset {after} \(\d+ bytes skipped\)')
+    else:  # only its opcode: the chunk is read, and the damage named
+        data[right.chunk_start_offset] = 0x42
+        damage = (rf'invalid record opcode 0x42 .* at byte offset {right.chunk_start_offset} '
+                  rf'\(file size \d+\); the record is an intact chunk otherwise, and is read')
     if not indexed:  # what a killed recorder leaves: no summary, no footer
         data = data[:struct.unpack('<Q', data[-28:-20])[0] - 13]
     bag.write_bytes(bytes(data))
@@ -78,12 +94,13 @@ def test_a_corrupt_chunk_costs_its_own_frame_and_the_frames_after_it_are_process
     out = tmp_path / 'depth'
     assert process_bag.main([str(bag), '-o', str(out), *ARGS]) == 1
     captured = capsys.readouterr()
-    assert f'{bag}: 5 frames, 1 failures' in captured.out
-    assert f'1 left images had no partner with a matching stamp (first at {T0 + 2 * PERIOD} ' \
-           f'ns)' in captured.err
-    assert re.search(rf'{bag}: corrupt chunk \(CRCValidationError: .*\) at byte offset '
-                     rf'{right.chunk_start_offset} ', captured.err), captured.err
-    assert _stamps(out) == [T0 + i * PERIOD for i in (0, 1, 3, 4, 5)]
+    frames = range(6) if fault == 'opcode' else (0, 1, 3, 4, 5)
+    assert f'{bag}: {len(frames)} frames, {6 - len(frames)} failures' in captured.out
+    if fault != 'opcode':
+        assert f'1 left images had no partner with a matching stamp (first at ' \
+               f'{T0 + 2 * PERIOD} ns)' in captured.err
+    assert re.search(rf'{bag}: {damage}', captured.err), captured.err
+    assert _stamps(out) == [T0 + i * PERIOD for i in frames]
     assert read_custom_data(out)[STATUS_KEY] == 'input_damaged'
     assert _decodes_whole(out) > 0
     assert hashlib.sha256(bag.read_bytes()).hexdigest() == before

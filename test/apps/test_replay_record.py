@@ -117,7 +117,10 @@ def test_replay_hands_rcl_only_its_ros_args_so_remaps_raise_no_deprecation_warni
         assert ('[DEBUG] [' in played.stderr) == bool(ros_args), played.stderr
 
 
-def test_replay_plays_past_a_corrupt_chunk_then_names_it_and_what_was_published(tmp_path):
+@pytest.mark.parametrize('fault', ['payload', 'header'])
+def test_replay_plays_past_a_corrupt_chunk_then_names_it_and_what_was_published(tmp_path, fault):
+    import struct
+
     from mcap.reader import make_reader
 
     from orstereo_ros.bag.writer import BagWriter
@@ -134,11 +137,22 @@ def test_replay_plays_past_a_corrupt_chunk_then_names_it_and_what_was_published(
                and [summary.channels[i].topic for i in c.message_index_offsets] ==
                ['/cam/right/image_rect'])
     data = bytearray(bag.read_bytes())
-    middle = bad.chunk_start_offset + bad.chunk_length // 2
-    data[middle:middle + 16] = bytes(16)
+    if fault == 'payload':
+        middle = bad.chunk_start_offset + bad.chunk_length // 2
+        data[middle:middle + 16] = bytes(16)
+        damage = (rf'corrupt chunk \(CRCValidationError: .*\) at byte offset '
+                  rf'{bad.chunk_start_offset} \(file size {len(data)}\)')
+    else:  # its record's length runs past the end, in a bag without a summary: a scan
+        after = min(c.chunk_start_offset for c in summary.chunk_indexes
+                    if c.chunk_start_offset > bad.chunk_start_offset)
+        data[bad.chunk_start_offset + 1:bad.chunk_start_offset + 9] = struct.pack('<Q', 1 << 40)
+        data = data[:struct.unpack('<Q', data[-28:-20])[0] - 13]
+        damage = (rf'truncated CHUNK record \(needs {1 << 40} bytes, \d+ left\) at byte offset '
+                  rf'{bad.chunk_start_offset} \(file size {len(data)}\); the scan goes on at the '
+                  rf'CHUNK record at byte offset {after} \({after - bad.chunk_start_offset} '
+                  rf'bytes skipped\)')
     bag.write_bytes(bytes(data))
     played = replay(bag, '--rate', '10', env=dds_env(71))
     assert played.returncode == 1
-    assert re.search(rf'^replay: {bag}: corrupt chunk \(CRCValidationError: .*\) at byte offset '
-                     rf'{bad.chunk_start_offset} \(file size {len(data)}\); 11 messages were '
-                     rf'published$', played.stderr, re.MULTILINE), played.stderr
+    assert re.search(rf'^replay: {bag}: {damage}; 11 messages were published$', played.stderr,
+                     re.MULTILINE), played.stderr

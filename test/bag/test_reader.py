@@ -246,3 +246,256 @@ def test_a_channel_with_unreadable_qos_metadata_is_read_and_named_as_damage(tmp_
         assert str(reader.damage[0]).startswith(
             f'{path}: channel /odd: offered_qos_profiles is not YAML: ')
         assert str(reader.damage[0]).endswith('; its messages are read without the recorded QoS')
+
+
+# -- a scan resynchronises after a corrupt record header ----------------------------------------
+def _unindexed_five_chunks(path, compression='none'):
+    """The five-chunk bag cut before its DATA_END record (what a killed recorder leaves: no
+    summary, no footer); (chunk offsets, file bytes)."""
+    chunks = _five_chunk_bag(path, compression)
+    data = path.read_bytes()
+    data_end = struct.unpack('<Q', data[-8 - 20:-8 - 12])[0] - 13
+    assert data[data_end] == 0x0F
+    return [c.chunk_start_offset for c in chunks], bytearray(data[:data_end])
+
+
+def _frames(reader):
+    """(log time, image seed) of each message; the seed is checked against the payload."""
+    out = []
+    for m in reader.messages():
+        seed = (m.log_time_ns - T0) // 1000
+        assert bytes(m.msg.data) == bytes(make_image(m.log_time_ns, 40, 60, seed=seed).data)
+        out.append((m.log_time_ns, seed))
+    return out
+
+
+def _opcode_and_payload(data, offset):  # a corrupt opcode alone is read (see below)
+    data[offset] = 0x42
+    length = struct.unpack('<Q', data[offset + 1:offset + 9])[0]
+    data[offset + length // 2:offset + length // 2 + 16] = bytes(16)
+
+
+def _huge_length(data, offset):
+    data[offset + 1:offset + 9] = struct.pack('<Q', 1 << 62)
+
+
+def _longer(data, offset):  # still fits in the file: it reaches into the next chunk
+    length = struct.unpack('<Q', data[offset + 1:offset + 9])[0]
+    data[offset + 1:offset + 9] = struct.pack('<Q', length + 4000)
+
+
+def _shorter(data, offset):
+    length = struct.unpack('<Q', data[offset + 1:offset + 9])[0]
+    data[offset + 1:offset + 9] = struct.pack('<Q', length - 100)
+
+
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+@pytest.mark.parametrize(('fault', 'what'), [
+    (_opcode_and_payload,
+     r'invalid record opcode 0x42 \(not an MCAP record: garbage or overwritten data\)'),
+    (_huge_length, r'truncated CHUNK record \(needs 4611686018427387904 bytes, \d+ left\)'),
+    (_longer, r'corrupt CHUNK record \(its length, \d+, does not match its fields\)'),
+    (_shorter, r'corrupt CHUNK record \(its length, \d+, does not match its fields\)'),
+], ids=['opcode-and-payload', 'huge-length', 'longer', 'shorter'])
+def test_a_scan_skips_a_corrupt_chunk_header_to_the_next_chunk(tmp_path, compression, fault,
+                                                               what):
+    path = tmp_path / 'header.mcap'
+    chunks, data = _unindexed_five_chunks(path, compression)
+    fault(data, chunks[2])
+    path.write_bytes(bytes(data))
+    size = len(data)
+    damage = (rf'{path}: {what} at byte offset {chunks[2]} \(file size {size}\); the scan goes '
+              rf'on at the CHUNK record at byte offset {chunks[3]} '
+              rf'\({chunks[3] - chunks[2]} bytes skipped\)')
+    cut = f'{path}: truncated record header at byte offset {size} (file size {size})'
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 4  # counted past the damage
+        assert re.fullmatch(damage, str(reader.damage[0])), reader.damage
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in (0, 1, 3, 4)]
+        assert len(reader.errors) == 2, reader.errors
+        assert re.fullmatch(damage, str(reader.errors[0]))
+        assert str(reader.errors[1]) == cut
+    with BagReader(path, on_error='stop') as reader:
+        assert _frames(reader) == [(T0, 0), (T0 + 1000, 1)]
+        assert len(reader.errors) == 1 and re.fullmatch(damage, str(reader.errors[0]))
+    got = []
+    with BagReader(path) as reader, pytest.raises(BagError) as info:
+        for m in reader.messages():
+            got.append(m.log_time_ns)
+    assert got == [T0, T0 + 1000]
+    assert re.fullmatch(damage, str(info.value))
+
+
+@pytest.mark.parametrize('opcode', [0x42, 0x07, 0x86, 0x02, 0x05, 0x00],
+                         ids=['invalid', 'message-index', 'user', 'footer', 'message', 'zero'])
+def test_a_chunk_whose_opcode_alone_is_corrupt_is_read_and_named(tmp_path, opcode):
+    path = tmp_path / 'opcode.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    # Chunk 0 also holds the channel record: were it lost, so would be every message after it.
+    data[chunks[0]] = opcode
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 5
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        damage, cut = (str(e) for e in reader.errors)
+    name = {0x07: 'MESSAGE_INDEX', 0x86: 'opcode-0x86', 0x05: 'MESSAGE'}.get(opcode)
+    what = ({0x02: 'FOOTER record not followed by the closing magic'}.get(opcode)
+            or (f'{name} record with the fields of a chunk' if name else
+                f'invalid record opcode {opcode:#04x} (not an MCAP record: garbage or '
+                f'overwritten data)'))
+    assert damage == (f'{path}: {what} at byte offset {chunks[0]} (file size {len(data)}); the '
+                      f'record is an intact chunk otherwise, and is read')
+    assert cut.startswith(f'{path}: truncated record header')
+    with BagReader(path, on_error='stop') as reader:
+        assert _frames(reader) == []
+        assert [str(e) for e in reader.errors] == [damage]
+
+
+def test_a_corrupt_length_of_a_record_between_chunks_loses_no_message(tmp_path):
+    path = tmp_path / 'index.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    # The MESSAGE_INDEX record after chunk 1 (the writer's only records between chunks).
+    index = chunks[1] + 9 + struct.unpack('<Q', data[chunks[1] + 1:chunks[1] + 9])[0]
+    assert data[index] == 0x07
+    length = struct.unpack('<Q', data[index + 1:index + 9])[0]
+    data[index + 1:index + 9] = struct.pack('<Q', length + 3)  # ends 3 bytes into chunk 2
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert str(reader.errors[0]).startswith(
+            f'{path}: invalid record opcode 0x00 (not an MCAP record: garbage or overwritten '
+            f'data) at byte offset {chunks[2] + 3} (file size {len(data)}); the scan goes on at '
+            f'the CHUNK record at byte offset {chunks[2]} (inside the record before it, whose '
+            f'length is wrong)')
+    data[index + 1:index + 9] = struct.pack('<Q', 1 << 40)  # runs past the end of the file
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert re.fullmatch(rf'{path}: truncated MESSAGE_INDEX record \(needs {1 << 40} bytes, '
+                            rf'\d+ left\) at byte offset {index} \(file size {len(data)}\); the '
+                            rf'scan goes on at the CHUNK record at byte offset {chunks[2]} '
+                            rf'\({chunks[2] - index} bytes skipped\)', str(reader.errors[0]))
+
+
+def test_a_corrupt_standalone_message_is_skipped_to_the_footer_and_named(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / 'unchunked.mcap'
+    with open(path, 'wb') as f:
+        writer = Writer(f, use_chunking=False)
+        writer.start(profile='ros2', library='plain mcap writer (test)')
+        schema = writer.register_schema('std_msgs/msg/String', 'ros2msg', b'string data\n')
+        channel = writer.register_channel('/chatter', 'cdr', schema)
+        for i in range(4):
+            writer.add_message(channel, log_time=T0 + i, publish_time=T0 + i,
+                               data=b'\x00\x01\x00\x00\x02\x00\x00\x00' + bytes([97 + i, 0]))
+        writer.finish()
+    data = bytearray(path.read_bytes())
+    offsets, offset = [], 8
+    while data[offset] != 0x0F:  # the data section's records, to its DATA_END
+        if data[offset] == 0x05:
+            offsets.append(offset)
+        offset += 9 + struct.unpack('<Q', data[offset + 1:offset + 9])[0]
+    data[offsets[2] + 1:offsets[2] + 9] = struct.pack('<Q', 1 << 50)
+    path.write_bytes(bytes(data))
+    footer = len(data) - 8 - 29
+    with BagReader(path, on_error='skip') as reader:
+        # No chunk to resynchronise at, and standalone records carry no CRC: the scan goes on
+        # at the footer, and says so.
+        assert [m.msg.data for m in reader.messages()] == ['a', 'b']
+        assert [str(e) for e in reader.errors] == [
+            f'{path}: truncated MESSAGE record (needs {1 << 50} bytes, '
+            f'{len(data) - offsets[2] - 9} left) at byte offset {offsets[2]} (file size '
+            f'{len(data)}); the scan goes on at the FOOTER record at byte offset {footer} '
+            f'({footer - offsets[2]} bytes skipped)']
+
+
+def _fake_chunk(crc: int, overrun: int = 0) -> bytes:
+    """A CHUNK record whose fields frame its length, of one uncompressed MESSAGE record on the
+    bag's channel (whose length runs `overrun` bytes past the chunk) and the given CRC."""
+    message = struct.pack('<HIQQ', 1, 0, T0 + 2000, T0 + 2000) + b'xx'
+    records = struct.pack('<BQ', 0x05, len(message) + overrun) + message
+    body = struct.pack('<QQQII', T0, T0, len(records), crc, 0) + struct.pack(
+        '<Q', len(records)) + records
+    return struct.pack('<BQ', 0x06, len(body)) + body
+
+
+def test_garbage_after_the_last_chunk_ends_the_scan_cleanly_and_is_named(tmp_path):
+    path = tmp_path / 'tail.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    garbage = len(data)
+    # Chunk-like records that frame their length (one failing its CRC, one without a CRC whose
+    # record runs past its end), then bytes with 0x06 in them: no false resynchronisation.
+    data += b'\x42' + _fake_chunk(0x1234) + _fake_chunk(0, 8) + bytes(range(256)) * 40
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 5
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert [str(e) for e in reader.errors] == [
+            f'{path}: invalid record opcode 0x42 (not an MCAP record: garbage or overwritten '
+            f'data) at byte offset {garbage} (file size {len(data)})']
+        assert [str(e) for e in reader.damage] == [str(e) for e in reader.errors]
+    assert chunks
+
+
+def test_a_false_chunk_in_the_skipped_bytes_is_not_taken_for_a_sync_point(tmp_path):
+    path = tmp_path / 'fake.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    # Chunk 2's record replaced by garbage holding chunk-like records of a message on the
+    # bag's channel: one failing its CRC, one without a CRC whose record runs past its end.
+    length = chunks[3] - chunks[2]
+    data[chunks[2]:chunks[3]] = (b'\x00' + _fake_chunk(0x1234) + _fake_chunk(0, 8)).ljust(
+        length, b'\x06')
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in (0, 1, 3, 4)]
+        assert f'at byte offset {chunks[2]} (file size {len(data)}); the scan goes on at the ' \
+               f'CHUNK record at byte offset {chunks[3]} ({length} bytes skipped)' \
+               in str(reader.errors[0])
+
+
+def test_a_scan_resynchronises_at_a_chunk_without_a_crc(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / 'nocrc.mcap'
+    with open(path, 'wb') as f:
+        writer = Writer(f, chunk_size=10, enable_crcs=False)  # a chunk a message, CRCs 0
+        writer.start(profile='ros2', library='plain mcap writer (test)')
+        schema = writer.register_schema('std_msgs/msg/String', 'ros2msg', b'string data\n')
+        channel = writer.register_channel('/chatter', 'cdr', schema)
+        for i in range(4):
+            writer.add_message(channel, log_time=T0 + i, publish_time=T0 + i,
+                               data=b'\x00\x01\x00\x00\x02\x00\x00\x00' + bytes([97 + i, 0]))
+        writer.finish()
+    with open(path, 'rb') as f:
+        chunks = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    data = bytearray(path.read_bytes())
+    assert data[chunks[2] + 9 + 24:chunks[2] + 9 + 28] == bytes(4)  # uncompressed_crc 0
+    data[chunks[1] + 1:chunks[1] + 9] = struct.pack('<Q', 1 << 40)
+    data[-8 - 29:] = bytes(37)  # no footer: the scan
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert [m.msg.data for m in reader.messages()] == ['a', 'c', 'd']
+        assert f'the scan goes on at the CHUNK record at byte offset {chunks[2]} (' in \
+            str(reader.errors[0])
+
+
+@pytest.mark.parametrize('where', ['outside', 'at-a-chunk'])
+def test_a_corrupt_summary_start_is_damage_and_the_records_are_scanned(tmp_path, where):
+    path = tmp_path / 'footer.mcap'
+    chunks = _five_chunk_bag(path)
+    data = bytearray(path.read_bytes())
+    footer = len(data) - 8 - 29
+    start = len(data) + 100 if where == 'outside' else chunks[2].chunk_start_offset
+    data[footer + 9:footer + 17] = struct.pack('<Q', start)
+    data[footer + 25:footer + 29] = bytes(4)  # no summary CRC (written by some writers)
+    path.write_bytes(bytes(data))
+    what = ('outside the records' if where == 'outside' else
+            'at a CHUNK record, not at the summary section')
+    with BagReader(path, on_error='skip') as reader:
+        assert [str(e) for e in reader.damage] == [
+            f'{path}: FOOTER record with a summary_start ({start}) {what} (the records were '
+            f'scanned instead) at byte offset {footer} (file size {len(data)})']
+        assert reader.message_count == 5
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert reader.errors == []
