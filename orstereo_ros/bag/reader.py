@@ -14,17 +14,28 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, Literal, NamedTuple
 
-import numpy as np
 import yaml
-from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Message, Schema, Statistics
-from mcap.stream_reader import get_chunk_data_stream
+from mcap.records import Channel, Message, Schema, Statistics
 
 from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata
 from orstereo_ros.bag.msgdefs import interface_file, message_class
 from orstereo_ros.bag.qos import QosProfile, parse_profiles
+from orstereo_ros.bag.records import (
+    CHUNK_HEAD,
+    FOOTER_HEAD,
+    FOOTER_RECORD,
+    MAGIC,
+    OPCODES,
+    SUMMARY_OPCODES,
+    USER_OPCODES,
+    ExactStream,
+    chunk_framed,
+    framed_chunks,
+    opcode_name,
+    parse_chunk,
+)
 from orstereo_ros.bag.signals import signals_held
 from orstereo_ros.errors import BagError
 
@@ -35,15 +46,6 @@ __all__ = [
 
 OnError = Literal['raise', 'stop', 'skip']
 Decoder = Literal['auto', 'installed', 'schema']
-MAGIC = b'\x89MCAP0\r\n'
-_OPCODES = frozenset(int(op) for op in Opcode)
-_USER_OPCODES = 0x80  # 0x80..0xff are user records, which readers skip
-_FOOTER_RECORD = 9 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
-_FOOTER_HEAD = bytes([Opcode.FOOTER]) + (_FOOTER_RECORD - 9).to_bytes(8, 'little')
-_SUMMARY_OPCODES = frozenset({Opcode.SCHEMA, Opcode.CHANNEL, Opcode.STATISTICS, Opcode.CHUNK_INDEX,
-                              Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
-                              Opcode.SUMMARY_OFFSET, Opcode.FOOTER})
-_CHUNK_HEAD = 9 + 40 + 32  # record head, chunk fields and a compression name of <= 32 bytes
 _SYNC_BLOCK = 1 << 20  # bytes read at a time when a scan resynchronises after a corrupt record
 _SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
 
@@ -263,14 +265,14 @@ class _McapFile:
 
     def _tail_footer(self) -> bytes | None:
         """The FOOTER record at the end of the file, when it is there and the magic follows."""
-        offset = self.size - len(MAGIC) - _FOOTER_RECORD
+        offset = self.size - len(MAGIC) - FOOTER_RECORD
         if offset < len(MAGIC):
             return None
         self.stream.seek(offset)
-        tail = self.stream.read(_FOOTER_RECORD + len(MAGIC))
-        if tail[:len(_FOOTER_HEAD)] != _FOOTER_HEAD or tail[_FOOTER_RECORD:] != MAGIC:
+        tail = self.stream.read(FOOTER_RECORD + len(MAGIC))
+        if tail[:len(FOOTER_HEAD)] != FOOTER_HEAD or tail[FOOTER_RECORD:] != MAGIC:
             return None
-        return tail[:_FOOTER_RECORD]
+        return tail[:FOOTER_RECORD]
 
     def _summary_damage(self) -> BagError | None:
         """The damage when the footer's summary_start is outside the records or not at a
@@ -279,7 +281,7 @@ class _McapFile:
         footer = self._tail_footer()
         if footer is None:
             return None  # no intact footer: the scan names the damage
-        footer_offset = self.size - len(MAGIC) - _FOOTER_RECORD
+        footer_offset = self.size - len(MAGIC) - FOOTER_RECORD
         _, _, start, _, expected = struct.unpack('<BQQQI', footer)
         if start == 0:
             return None  # no summary section
@@ -290,8 +292,8 @@ class _McapFile:
             return self._damaged(footer_offset, what)
         self.stream.seek(start)
         opcode = self.stream.read(1)[0]
-        if opcode not in _SUMMARY_OPCODES:
-            what = (f'FOOTER record with a summary_start ({start}) at a {_opcode_name(opcode)} '
+        if opcode not in SUMMARY_OPCODES:
+            what = (f'FOOTER record with a summary_start ({start}) at a {opcode_name(opcode)} '
                     f'record, not at the summary section ({scanned})')
             return self._damaged(footer_offset, what)
         if expected == 0:
@@ -343,54 +345,21 @@ class _McapFile:
         if len(head) < 9:
             raise self._damaged(offset, 'truncated record header')
         opcode, length = struct.unpack('<BQ', head)
-        if opcode < _USER_OPCODES and opcode not in _OPCODES:
+        if opcode < USER_OPCODES and opcode not in OPCODES:
             what = (f'invalid record opcode {opcode:#04x} (not an MCAP record: garbage or '
                     f'overwritten data)')
             raise self._damaged(offset, what, _RecordDamage)
         if length > self.size - offset - 9:
-            what = (f'truncated {_opcode_name(opcode)} record (needs {length} bytes, '
+            what = (f'truncated {opcode_name(opcode)} record (needs {length} bytes, '
                     f'{self.size - offset - 9} left)')
             raise self._damaged(offset, what, _RecordDamage)
         return opcode, self.stream.read(length), offset + 9 + length
 
     def _chunk_messages(self, body: bytes, offset: int) -> list[Message]:
-        """Messages of a chunk record body (registers its schemas and channels).
-
-        Its records must fill the uncompressed data exactly; a chunk without a CRC (0) must
-        also decompress to its uncompressed_size and hold only SCHEMA, CHANNEL and MESSAGE
-        records.
-        """
+        """Messages of a chunk record body, parsed strictly (`parse_chunk`); registers its
+        schemas and channels. BagError (damage at offset) when it does not parse."""
         try:
-            chunk = Chunk.read(_ExactStream(io.BytesIO(body)))
-            data_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
-            unchecked = chunk.uncompressed_crc == 0
-            if unchecked and size != chunk.uncompressed_size:
-                raise ValueError(f'{size} bytes uncompressed, {chunk.uncompressed_size} '
-                                 f'expected (the chunk has no CRC)')
-            data = data_stream.read(size)
-            records: list[Schema | Channel | Message] = []
-            start = 0
-            while start < size:
-                opcode, length = struct.unpack_from('<BQ', data, start)
-                start, end = start + 9, start + 9 + length
-                if end > size or (opcode == Opcode.MESSAGE and length < 22):
-                    raise ValueError(f'a {_opcode_name(opcode)} record of {length} bytes at '
-                                     f'{start - 9} does not fit in the chunk ({size} bytes)')
-                if opcode == Opcode.MESSAGE:
-                    channel_id, sequence, log_time, publish_time = struct.unpack_from(
-                        '<HIQQ', data, start)
-                    records.append(Message(channel_id=channel_id, sequence=sequence,
-                                           log_time=log_time, publish_time=publish_time,
-                                           data=data[start + 22:end]))
-                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                    stream = _ExactStream(io.BytesIO(data[start:end]))
-                    records.append((Schema if opcode == Opcode.SCHEMA else Channel).read(stream))
-                    if stream.count != length:
-                        raise ValueError(f'a {_opcode_name(opcode)} record of {length} bytes '
-                                         f'at {start - 9} does not match its fields')
-                elif unchecked:
-                    raise ValueError(f'a {_opcode_name(opcode)} record (the chunk has no CRC)')
-                start = end
+            records = parse_chunk(body)
         except Exception as err:  # noqa: BLE001  (zstd/lz4/CRC/struct errors all mean damage)
             raise self._damaged(offset, f'corrupt chunk ({type(err).__name__}: {err})') from err
         messages = []
@@ -408,7 +377,7 @@ class _McapFile:
         """Messages of a record outside chunks: a MESSAGE's, none for the others (a SCHEMA or
         CHANNEL is registered). _RecordDamage when its body does not parse."""
         try:
-            stream = _ExactStream(io.BytesIO(body))
+            stream = ExactStream(io.BytesIO(body))
             if opcode == Opcode.MESSAGE:
                 return [Message.read(stream, len(body))]
             if opcode == Opcode.SCHEMA:
@@ -419,7 +388,7 @@ class _McapFile:
                 if channel.id not in self.channels:
                     self._add_channel(channel)
         except Exception as err:  # noqa: BLE001  (struct/utf-8/short reads: a corrupt record)
-            what = f'unreadable {_opcode_name(opcode)} record ({type(err).__name__}: {err})'
+            what = f'unreadable {opcode_name(opcode)} record ({type(err).__name__}: {err})'
             raise self._damaged(offset, what, _RecordDamage) from err
         return []
 
@@ -427,12 +396,12 @@ class _McapFile:
                   ) -> tuple[list[Message], int] | None:
         """(messages, next offset) of an intact chunk whose record starts at offset, whatever
         its opcode byte: its length fits in the file, its fields frame that length and it
-        decodes (CRC included); else None. head: the _CHUNK_HEAD bytes there, if read."""
+        decodes (CRC included); else None. head: the CHUNK_HEAD bytes there, if read."""
         if head is None:
             self.stream.seek(offset)
-            head = self.stream.read(_CHUNK_HEAD)
+            head = self.stream.read(CHUNK_HEAD)
         length = int.from_bytes(head[1:9], 'little')
-        if length > self.size - offset - 9 or not _chunk_framed(head[9:], length):
+        if length > self.size - offset - 9 or not chunk_framed(head[9:], length):
             return None
         self.stream.seek(offset + 9)
         try:
@@ -446,20 +415,20 @@ class _McapFile:
         end of the file when it is intact and at or after `start`; None when neither is there.
 
         The file is read in blocks of _SYNC_BLOCK bytes (and the head of the next one), whose
-        candidates are found with numpy (`_framed_chunks`), so memory stays bounded by the
+        candidates are found with numpy (`framed_chunks`), so memory stays bounded by the
         block and the largest candidate chunk, and no Python loop runs per byte.
         """
-        footer = self.size - len(MAGIC) - _FOOTER_RECORD
+        footer = self.size - len(MAGIC) - FOOTER_RECORD
         end = footer if footer >= start and self._tail_footer() is not None else self.size
         pos = start
         while pos < end:
             self.stream.seek(pos)
-            block = self.stream.read(min(_SYNC_BLOCK, end - pos) + _CHUNK_HEAD)
+            block = self.stream.read(min(_SYNC_BLOCK, end - pos) + CHUNK_HEAD)
             limit = min(_SYNC_BLOCK, end - pos, len(block))
             if limit <= 0:
                 break
-            for i in _framed_chunks(block, limit, self.size - pos):
-                if self._chunk_at(pos + i, block[i:i + _CHUNK_HEAD]) is not None:
+            for i in framed_chunks(block, limit, self.size - pos):
+                if self._chunk_at(pos + i, block[i:i + CHUNK_HEAD]) is not None:
                     return pos + i, 'CHUNK'
             pos += limit
         return (footer, 'FOOTER') if end == footer else None
@@ -496,7 +465,7 @@ class _McapFile:
                     opcode, body, next_offset = self._read_record(offset)
                     if offset == len(MAGIC) and opcode != Opcode.HEADER:
                         what = (f'expected the HEADER record after the magic, found a '
-                                f'{_opcode_name(opcode)} record')
+                                f'{opcode_name(opcode)} record')
                         raise self._damaged(offset, what)
                     if opcode == Opcode.FOOTER:
                         magic = self.stream.read(len(MAGIC))
@@ -507,13 +476,13 @@ class _McapFile:
                                                 'the FOOTER record')
                         raise self._damaged(offset, 'FOOTER record not followed by the '
                                             'closing magic', _RecordDamage)
-                    framed = _chunk_framed(body, len(body))
+                    framed = chunk_framed(body, len(body))
                     if opcode == Opcode.CHUNK and not framed:
                         what = (f'corrupt CHUNK record (its length, {len(body)}, does not '
                                 f'match its fields)')
                         raise self._damaged(offset, what, _RecordDamage)
                     if framed and opcode != Opcode.CHUNK:
-                        what = f'{_opcode_name(opcode)} record with the fields of a chunk'
+                        what = f'{opcode_name(opcode)} record with the fields of a chunk'
                         raise self._damaged(offset, what, _RecordDamage)
                     msgs = self._record_messages(opcode, body, offset)
                     if opcode == Opcode.CHUNK:
@@ -568,57 +537,6 @@ class _McapFile:
 
 class _RecordDamage(BagError):
     """A corrupt record (bad opcode, a length that does not fit): a scan resynchronises."""
-
-
-class _ExactStream(ReadDataStream):
-    """A ReadDataStream that raises on a short read (a field running past its record)."""
-
-    def read(self, length: int) -> bytes:
-        data = super().read(length) if length >= 0 else b''
-        if len(data) != length:
-            raise ValueError(f'a field of {length} bytes runs past the end of its record')
-        return data
-
-
-def _chunk_framed(body: bytes, length: int) -> bool:
-    """Whether a CHUNK body of `length` bytes (body: at least its first 72, if it has as many)
-    is exactly its fields: the compression name and the records' length add up to it."""
-    if length < 40 or len(body) < 32:
-        return False
-    name = int.from_bytes(body[28:32], 'little')
-    if name > 32 or len(body) < 40 + name:
-        return False
-    return 40 + name + int.from_bytes(body[32 + name:40 + name], 'little') == length
-
-
-def _framed_chunks(block: bytes, limit: int, room: int) -> list[int]:
-    """Offsets i < limit in block where a CHUNK record that fits in `room` bytes (those from
-    the block's start to the end of the file) and frames its length could start: its opcode,
-    and fields that pass `_chunk_framed`. Vectorised: no Python loop per byte."""
-    a = np.frombuffer(block + bytes(_CHUNK_HEAD), np.uint8)  # padded: every head is whole
-    at = np.flatnonzero(a[:limit] == Opcode.CHUNK)
-
-    def field(offsets: np.ndarray, size: int) -> np.ndarray:
-        value = np.zeros(len(offsets), np.uint64)
-        for k in range(size):
-            value |= a[offsets + k].astype(np.uint64) << np.uint64(8 * k)
-        return value
-
-    length = field(at + 1, 8)
-    keep = (length >= 40) & (length <= np.uint64(room))
-    at, length = at[keep], length[keep]
-    name = field(at + 37, 4)
-    keep = name <= 32
-    at, length, name = at[keep], length[keep], name[keep]
-    records = field(at + 41 + name.astype(np.int64), 8)
-    return at[records + name + np.uint64(40) == length].tolist()
-
-
-def _opcode_name(opcode: int) -> str:
-    try:
-        return Opcode(opcode).name
-    except ValueError:
-        return f'opcode-{opcode:#x}'
 
 
 class BagReader:
@@ -813,7 +731,7 @@ class BagReader:
                     opcode, body, _ = mfile._read_record(chunk_offset)
                     if opcode != Opcode.CHUNK:
                         raise mfile._damaged(chunk_offset, f'expected a CHUNK record, found '
-                                             f'{_opcode_name(opcode)} (bad chunk index)')
+                                             f'{opcode_name(opcode)} (bad chunk index)')
                     records = mfile._chunk_messages(body, chunk_offset)
                 except BagError as err:
                     if self.on_error == 'skip':

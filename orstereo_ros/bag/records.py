@@ -1,0 +1,114 @@
+"""MCAP record framing: constants, strict chunk parsing, and the search for intact chunk
+records in damaged bytes (what a scan resynchronises on)."""
+
+from __future__ import annotations
+
+import io
+import struct
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import get_chunk_data_stream
+
+MAGIC = b'\x89MCAP0\r\n'
+OPCODES = frozenset(int(op) for op in Opcode)
+USER_OPCODES = 0x80  # 0x80..0xff are user records, which readers skip
+FOOTER_RECORD = 9 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+FOOTER_HEAD = bytes([Opcode.FOOTER]) + (FOOTER_RECORD - 9).to_bytes(8, 'little')
+SUMMARY_OPCODES = frozenset({Opcode.SCHEMA, Opcode.CHANNEL, Opcode.STATISTICS, Opcode.CHUNK_INDEX,
+                             Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
+                             Opcode.SUMMARY_OFFSET, Opcode.FOOTER})
+CHUNK_HEAD = 9 + 40 + 32  # record head, chunk fields and a compression name of <= 32 bytes
+_MESSAGE_HEAD = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+
+
+class ExactStream(ReadDataStream):
+    """A ReadDataStream that raises on a short read (a field running past its record)."""
+
+    def read(self, length: int) -> bytes:
+        data = super().read(length) if length >= 0 else b''
+        if len(data) != length:
+            raise ValueError(f'a field of {length} bytes runs past the end of its record')
+        return data
+
+
+def opcode_name(opcode: int) -> str:
+    """The record name of an opcode ('CHUNK'), or 'opcode-0x..' for one MCAP does not define."""
+    try:
+        return Opcode(opcode).name
+    except ValueError:
+        return f'opcode-{opcode:#x}'
+
+
+def parse_chunk(body: bytes) -> list[Schema | Channel | Message]:
+    """The records of a CHUNK record body, strictly: ValueError (or the decompressor's or CRC
+    check's error) unless its records fill the uncompressed data exactly. A chunk without a
+    CRC (0) must also decompress to its uncompressed_size and hold only SCHEMA, CHANNEL and
+    MESSAGE records."""
+    chunk = Chunk.read(ExactStream(io.BytesIO(body)))
+    data_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    unchecked = chunk.uncompressed_crc == 0
+    if unchecked and size != chunk.uncompressed_size:
+        raise ValueError(f'{size} bytes uncompressed, {chunk.uncompressed_size} expected (the '
+                         f'chunk has no CRC)')
+    data = data_stream.read(size)
+    records: list[Schema | Channel | Message] = []
+    start = 0
+    while start < size:
+        opcode, length = struct.unpack_from('<BQ', data, start)
+        start, end = start + 9, start + 9 + length
+        if end > size or (opcode == Opcode.MESSAGE and length < _MESSAGE_HEAD):
+            raise ValueError(f'a {opcode_name(opcode)} record of {length} bytes at {start - 9} '
+                             f'does not fit in the chunk ({size} bytes)')
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = struct.unpack_from('<HIQQ', data,
+                                                                              start)
+            records.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                                   publish_time=publish_time,
+                                   data=data[start + _MESSAGE_HEAD:end]))
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            stream = ExactStream(io.BytesIO(data[start:end]))
+            records.append((Schema if opcode == Opcode.SCHEMA else Channel).read(stream))
+            if stream.count != length:
+                raise ValueError(f'a {opcode_name(opcode)} record of {length} bytes at '
+                                 f'{start - 9} does not match its fields')
+        elif unchecked:
+            raise ValueError(f'a {opcode_name(opcode)} record (the chunk has no CRC)')
+        start = end
+    return records
+
+
+def chunk_framed(body: bytes, length: int) -> bool:
+    """Whether a CHUNK body of `length` bytes (body: at least its first 72, if it has as many)
+    is exactly its fields: the compression name and the records' length add up to it."""
+    if length < 40 or len(body) < 32:
+        return False
+    name = int.from_bytes(body[28:32], 'little')
+    if name > 32 or len(body) < 40 + name:
+        return False
+    return 40 + name + int.from_bytes(body[32 + name:40 + name], 'little') == length
+
+
+def framed_chunks(block: bytes, limit: int, room: int) -> list[int]:
+    """Offsets i < limit in block where a CHUNK record that fits in `room` bytes (those from
+    the block's start to the end of the file) and frames its length could start: its opcode,
+    and fields that pass `chunk_framed`. Vectorised: no Python loop per byte."""
+    a = np.frombuffer(block + bytes(CHUNK_HEAD), np.uint8)  # padded: every head is whole
+    at = np.flatnonzero(a[:limit] == Opcode.CHUNK)
+
+    def field(offsets: np.ndarray, size: int) -> np.ndarray:
+        value = np.zeros(len(offsets), np.uint64)
+        for k in range(size):
+            value |= a[offsets + k].astype(np.uint64) << np.uint64(8 * k)
+        return value
+
+    length = field(at + 1, 8)
+    keep = (length >= 40) & (length <= np.uint64(room))
+    at, length = at[keep], length[keep]
+    name = field(at + 37, 4)
+    keep = name <= 32
+    at, length, name = at[keep], length[keep], name[keep]
+    records = field(at + 41 + name.astype(np.int64), 8)
+    return at[records + name + np.uint64(40) == length].tolist()
