@@ -377,12 +377,12 @@ def test_a_corrupt_length_of_a_record_between_chunks_loses_no_message(tmp_path):
                             rf'\({chunks[2] - index} bytes skipped\)', str(reader.errors[0]))
 
 
-def test_a_corrupt_standalone_message_is_skipped_to_the_footer_and_named(tmp_path):
+def _plain_mcap(path, **writer_options):
+    """Four std_msgs/String messages on /chatter, written by the mcap library's own Writer."""
     from mcap.writer import Writer
 
-    path = tmp_path / 'unchunked.mcap'
     with open(path, 'wb') as f:
-        writer = Writer(f, use_chunking=False)
+        writer = Writer(f, **writer_options)
         writer.start(profile='ros2', library='plain mcap writer (test)')
         schema = writer.register_schema('std_msgs/msg/String', 'ros2msg', b'string data\n')
         channel = writer.register_channel('/chatter', 'cdr', schema)
@@ -390,6 +390,11 @@ def test_a_corrupt_standalone_message_is_skipped_to_the_footer_and_named(tmp_pat
             writer.add_message(channel, log_time=T0 + i, publish_time=T0 + i,
                                data=b'\x00\x01\x00\x00\x02\x00\x00\x00' + bytes([97 + i, 0]))
         writer.finish()
+    return path
+
+
+def test_a_corrupt_standalone_message_is_skipped_to_the_footer_and_named(tmp_path):
+    path = _plain_mcap(tmp_path / 'unchunked.mcap', use_chunking=False)
     data = bytearray(path.read_bytes())
     offsets, offset = [], 8
     while data[offset] != 0x0F:  # the data section's records, to its DATA_END
@@ -455,18 +460,8 @@ def test_a_false_chunk_in_the_skipped_bytes_is_not_taken_for_a_sync_point(tmp_pa
 
 
 def test_a_scan_resynchronises_at_a_chunk_without_a_crc(tmp_path):
-    from mcap.writer import Writer
-
-    path = tmp_path / 'nocrc.mcap'
-    with open(path, 'wb') as f:
-        writer = Writer(f, chunk_size=10, enable_crcs=False)  # a chunk a message, CRCs 0
-        writer.start(profile='ros2', library='plain mcap writer (test)')
-        schema = writer.register_schema('std_msgs/msg/String', 'ros2msg', b'string data\n')
-        channel = writer.register_channel('/chatter', 'cdr', schema)
-        for i in range(4):
-            writer.add_message(channel, log_time=T0 + i, publish_time=T0 + i,
-                               data=b'\x00\x01\x00\x00\x02\x00\x00\x00' + bytes([97 + i, 0]))
-        writer.finish()
+    # a chunk a message, CRCs 0
+    path = _plain_mcap(tmp_path / 'nocrc.mcap', chunk_size=10, enable_crcs=False)
     with open(path, 'rb') as f:
         chunks = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
     data = bytearray(path.read_bytes())
