@@ -484,12 +484,14 @@ class _McapFile:
                     if framed and opcode != Opcode.CHUNK:
                         what = f'{opcode_name(opcode)} record with the fields of a chunk'
                         raise self._damaged(offset, what, _RecordDamage)
-                    msgs = self._record_messages(opcode, body, offset)
-                    if opcode == Opcode.CHUNK:
+                    if opcode != Opcode.CHUNK:
+                        msgs = self._record_messages(opcode, body, offset)
+                    else:
                         try:
                             msgs = self._chunk_messages(body, offset)
                         except BagError as err:
                             corrupt(err)
+                            msgs = []
                 except _RecordDamage as err:
                     chunk = self._chunk_at(offset)
                     if chunk is not None:  # a corrupt opcode: the rest is an intact chunk
