@@ -33,8 +33,10 @@ from orstereo_ros.bag.records import (
     ExactStream,
     chunk_framed,
     framed_chunks,
+    framed_messages,
     opcode_name,
     parse_chunk,
+    salvage_definitions,
 )
 from orstereo_ros.bag.signals import signals_held
 from orstereo_ros.errors import BagError
@@ -47,6 +49,7 @@ __all__ = [
 OnError = Literal['raise', 'stop', 'skip']
 Decoder = Literal['auto', 'installed', 'schema']
 _SYNC_BLOCK = 1 << 20  # bytes read at a time when a scan resynchronises after a corrupt record
+_SYNC_RECORDS = 3  # a standalone MESSAGE is a sync point when it and the next 2 records fit
 _SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
 
 
@@ -227,6 +230,8 @@ class _McapFile:
         self.schemas: dict[int, Schema] = {}
         self.summary = None
         self.damage: BagError | None = None
+        self.lost: BagError | None = None  # messages of channels whose definition was lost
+        self._orphans: dict[int, int] = {}  # channel id -> messages, in such a file
         self.statistics: Statistics | None = None
         self.time_range: tuple[int, int] | None = None  # (first, last) log time, None if empty
         self._scanned = False
@@ -409,17 +414,54 @@ class _McapFile:
         except BagError:
             return None
 
-    def _resync(self, start: int) -> tuple[int, str] | None:
-        """(offset, record name) where a scan goes on after a corrupt record: the first intact
-        CHUNK record at or after `start` (`_chunk_at`), else the FOOTER record at the
-        end of the file when it is intact and at or after `start`; None when neither is there.
+    def _salvage(self, body: bytes) -> None:
+        """Register the schemas and channels a damaged chunk still holds (`salvage_definitions`),
+        so that the later messages of its channels are read."""
+        for record in salvage_definitions(body):
+            if isinstance(record, Schema):
+                self.schemas.setdefault(record.id, record)
+            elif record.id not in self.channels:
+                self._add_channel(record)
+
+    def _records_fit(self, offset: int, count: int) -> bool:
+        """Whether `count` records from offset have heads that fit: defined opcodes, lengths
+        inside the file, a MESSAGE's fields and a known channel, a CHUNK's framing; a
+        DATA_END or FOOTER record ends the check early."""
+        for _ in range(count):
+            self.stream.seek(offset)
+            head = self.stream.read(CHUNK_HEAD)
+            if len(head) < 9:
+                return False
+            opcode, length = struct.unpack_from('<BQ', head)
+            if opcode not in OPCODES or length > self.size - offset - 9:
+                return False
+            if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                return True
+            if opcode == Opcode.MESSAGE and (
+                    length < 22 or int.from_bytes(head[9:11], 'little') not in self.channels):
+                return False
+            if opcode == Opcode.CHUNK and not chunk_framed(head[9:], length):
+                return False
+            offset += 9 + length
+        return True
+
+    def _resync(self, start: int, standalone: bool
+                ) -> tuple[int, str, tuple[list[Message], int] | None] | None:
+        """(offset, record name, the chunk's `_chunk_at` or None) where a scan goes on after a
+        corrupt record: the first intact CHUNK record at or after `start` (`_chunk_at`) or,
+        when `standalone` (a file whose scan has met no chunk: its messages are records of
+        their own), standalone MESSAGE record on a known channel that begins _SYNC_RECORDS
+        records that fit (`_records_fit`; such records carry no CRC), else the FOOTER record
+        at the end of the file when it is intact and at or after `start`; None when none is.
+        A chunked file's MESSAGE records inside a damaged chunk are never sync points.
 
         The file is read in blocks of _SYNC_BLOCK bytes (and the head of the next one), whose
-        candidates are found with numpy (`framed_chunks`), so memory stays bounded by the
-        block and the largest candidate chunk, and no Python loop runs per byte.
+        candidates are found with numpy (`framed_chunks`, `framed_messages`), so memory stays
+        bounded by the block and the largest candidate chunk, and no Python loop runs per byte.
         """
         footer = self.size - len(MAGIC) - FOOTER_RECORD
         end = footer if footer >= start and self._tail_footer() is not None else self.size
+        channels = set(self.channels) if standalone else set()
         pos = start
         while pos < end:
             self.stream.seek(pos)
@@ -427,11 +469,17 @@ class _McapFile:
             limit = min(_SYNC_BLOCK, end - pos, len(block))
             if limit <= 0:
                 break
-            for i in framed_chunks(block, limit, self.size - pos):
-                if self._chunk_at(pos + i, block[i:i + CHUNK_HEAD]) is not None:
-                    return pos + i, 'CHUNK'
+            room = self.size - pos
+            for i in sorted(framed_chunks(block, limit, room)
+                            + framed_messages(block, limit, room, channels)):
+                if block[i] == Opcode.CHUNK:
+                    chunk = self._chunk_at(pos + i, block[i:i + CHUNK_HEAD])
+                    if chunk is not None:
+                        return pos + i, 'CHUNK', chunk
+                elif self._records_fit(pos + i, _SYNC_RECORDS):
+                    return pos + i, 'MESSAGE', None
             pos += limit
-        return (footer, 'FOOTER') if end == footer else None
+        return (footer, 'FOOTER', None) if end == footer else None
 
     def _scan_messages(self, wanted: set[int] | None,
                        on_corrupt: Callable[[BagError], None] | None = None
@@ -446,10 +494,15 @@ class _McapFile:
         FOOTER (`_resync`; the error names the bytes skipped). It ends the scan unless
         on_corrupt is given (it hears of the damage, and the scan goes on after it); the first
         scan always goes on, so that the channels and counts after the damage are known. A
-        corrupt record with nothing intact after it ends every scan.
+        corrupt record with nothing intact after it ends every scan. A chunk that does not
+        decode still gives its schemas and channels (`_salvage`); messages on a channel that no
+        intact record defines are counted by the first scan (self.lost), and that loss is
+        damage to the later scans, where they meet the first of them.
         """
         first = not self._scanned
         offset = resume = len(MAGIC)  # resume: where a resync searches from
+        resynced: tuple[int, tuple[list[Message], int]] | None = None  # a chunk _resync read
+        chunked = lost_told = False
 
         def corrupt(err: BagError) -> None:
             if not first and on_corrupt is None:
@@ -462,36 +515,15 @@ class _McapFile:
         try:
             while True:
                 try:
-                    opcode, body, next_offset = self._read_record(offset)
-                    if offset == len(MAGIC) and opcode != Opcode.HEADER:
-                        what = (f'expected the HEADER record after the magic, found a '
-                                f'{opcode_name(opcode)} record')
-                        raise self._damaged(offset, what)
-                    if opcode == Opcode.FOOTER:
-                        magic = self.stream.read(len(MAGIC))
-                        if magic == MAGIC:
-                            break
-                        if len(magic) < len(MAGIC):
-                            raise self._damaged(next_offset, 'truncated: no closing magic after '
-                                                'the FOOTER record')
-                        raise self._damaged(offset, 'FOOTER record not followed by the '
-                                            'closing magic', _RecordDamage)
-                    framed = chunk_framed(body, len(body))
-                    if opcode == Opcode.CHUNK and not framed:
-                        what = (f'corrupt CHUNK record (its length, {len(body)}, does not '
-                                f'match its fields)')
-                        raise self._damaged(offset, what, _RecordDamage)
-                    if framed and opcode != Opcode.CHUNK:
-                        what = f'{opcode_name(opcode)} record with the fields of a chunk'
-                        raise self._damaged(offset, what, _RecordDamage)
-                    if opcode != Opcode.CHUNK:
-                        msgs = self._record_messages(opcode, body, offset)
+                    if resynced is not None and resynced[0] == offset:
+                        (msgs, next_offset), opcode = resynced[1], Opcode.CHUNK
                     else:
-                        try:
-                            msgs = self._chunk_messages(body, offset)
-                        except BagError as err:
-                            corrupt(err)
-                            msgs = []
+                        opcode, body, next_offset = self._read_record(offset)
+                        msgs = self._checked_messages(opcode, body, offset, next_offset,
+                                                      first, corrupt)
+                        if msgs is None:
+                            break  # the FOOTER and the closing magic
+                    resynced = None
                 except _RecordDamage as err:
                     chunk = self._chunk_at(offset)
                     if chunk is not None:  # a corrupt opcode: the rest is an intact chunk
@@ -499,18 +531,27 @@ class _McapFile:
                                          f'is read'))
                         (msgs, next_offset), opcode = chunk, Opcode.CHUNK
                     else:
-                        found = self._resync(resume)
+                        found = self._resync(resume, standalone=not chunked)
                         if found is None:
                             raise
-                        sync, name = found
+                        sync, name, chunk = found
                         where = (f'{sync - offset} bytes skipped' if sync > offset else
                                  'inside the record before it, whose length is wrong')
                         corrupt(BagError(f'{err}; the scan goes on at the {name} record at '
                                          f'byte offset {sync} ({where})'))
                         offset = resume = sync
+                        resynced = (sync, chunk) if chunk is not None else None
                         continue
+                chunked = chunked or opcode == Opcode.CHUNK
                 for m in msgs:
-                    if first and m.channel_id in self.channels:
+                    if m.channel_id not in self.channels:
+                        if first:
+                            self._orphans[m.channel_id] = self._orphans.get(m.channel_id, 0) + 1
+                        elif self.lost is not None and not lost_told:
+                            lost_told = True
+                            corrupt(self.lost)
+                        continue
+                    if first:
                         self.channels[m.channel_id].message_count += 1
                         lo, hi = self.time_range or (m.log_time, m.log_time)
                         self.time_range = (min(lo, m.log_time), max(hi, m.log_time))
@@ -532,6 +573,49 @@ class _McapFile:
                 raise damage from err
         finally:
             self._scanned = True
+            if first and self._orphans:
+                ids = ', '.join(f'{cid} ({n})' for cid, n in sorted(self._orphans.items()))
+                self.lost = BagError(
+                    f'{self.path}: {sum(self._orphans.values())} messages are lost: no intact '
+                    f'CHANNEL record names the topic of their channel (id (messages): {ids}); '
+                    f'its definition was in damaged data before them')
+
+    def _checked_messages(self, opcode: int, body: bytes, offset: int, next_offset: int,
+                          salvage: bool, corrupt: Callable[[BagError], None]
+                          ) -> list[Message] | None:
+        """The messages of a record a scan read whole; None at the FOOTER with the closing magic
+        after it. BagError for damage that ends the scan, _RecordDamage for a corrupt record;
+        a chunk that does not decode is `corrupt` (after `_salvage` when `salvage`: the first
+        scan) and gives no messages."""
+        if offset == len(MAGIC) and opcode != Opcode.HEADER:
+            what = (f'expected the HEADER record after the magic, found a '
+                    f'{opcode_name(opcode)} record')
+            raise self._damaged(offset, what)
+        if opcode == Opcode.FOOTER:
+            magic = self.stream.read(len(MAGIC))
+            if magic == MAGIC:
+                return None
+            if len(magic) < len(MAGIC):
+                raise self._damaged(next_offset, 'truncated: no closing magic after the FOOTER '
+                                    'record')
+            raise self._damaged(offset, 'FOOTER record not followed by the closing magic',
+                                _RecordDamage)
+        framed = chunk_framed(body, len(body))
+        if opcode == Opcode.CHUNK and not framed:
+            what = f'corrupt CHUNK record (its length, {len(body)}, does not match its fields)'
+            raise self._damaged(offset, what, _RecordDamage)
+        if framed and opcode != Opcode.CHUNK:
+            what = f'{opcode_name(opcode)} record with the fields of a chunk'
+            raise self._damaged(offset, what, _RecordDamage)
+        if opcode != Opcode.CHUNK:
+            return self._record_messages(opcode, body, offset)
+        try:
+            return self._chunk_messages(body, offset)
+        except BagError as err:
+            if salvage:
+                self._salvage(body)
+            corrupt(err)
+            return []
 
     def close(self) -> None:
         self.stream.close()
@@ -603,9 +687,10 @@ class BagReader:
 
     @property
     def damage(self) -> list[BagError]:
-        """Damage found while opening (listed files missing, truncated files); iteration
-        reports it again."""
-        return self._missing + [f.damage for f in self._files if f.damage is not None]
+        """Damage found while opening (listed files missing, truncated files, messages whose
+        channel definition is lost); iteration reports it again."""
+        found = [e for f in self._files for e in (f.damage, f.lost) if e is not None]
+        return self._missing + found
 
     @property
     def topics(self) -> dict[str, TopicInfo]:
@@ -707,8 +792,8 @@ class BagReader:
     def _file_messages(self, mfile: _McapFile, topics: set[str] | None, start: int | None,
                        stop: int | None) -> Iterator[_Pending]:
         wanted = {cid for cid, ch in mfile.channels.items() if topics is None or ch.topic in topics}
-        if not wanted:
-            return
+        if not wanted and mfile.damage is None and mfile.lost is None:
+            return  # (damage is told whatever the topics asked for: it may hide them)
 
         def keep(m: Message) -> bool:
             return (m.channel_id in wanted and (start is None or m.log_time >= start)
@@ -730,11 +815,7 @@ class BagReader:
                 while heap and heap[0].log_time < chunk_start:
                     yield heapq.heappop(heap)
                 try:
-                    opcode, body, _ = mfile._read_record(chunk_offset)
-                    if opcode != Opcode.CHUNK:
-                        raise mfile._damaged(chunk_offset, f'expected a CHUNK record, found '
-                                             f'{opcode_name(opcode)} (bad chunk index)')
-                    records = mfile._chunk_messages(body, chunk_offset)
+                    records = self._indexed_chunk(mfile, chunk_offset)
                 except BagError as err:
                     if self.on_error == 'skip':
                         self.errors.append(err)
@@ -771,6 +852,26 @@ class BagReader:
                 return
         while heap:
             yield heapq.heappop(heap)
+
+    def _indexed_chunk(self, mfile: _McapFile, offset: int) -> list[Message]:
+        """The messages of the chunk a chunk index points at. One whose opcode alone is corrupt
+        (the rest is an intact chunk, `_chunk_at`) is read, and named in `errors` with
+        on_error='skip' (else it is the BagError, as any other damage)."""
+        try:
+            opcode, body, _ = mfile._read_record(offset)
+            if opcode != Opcode.CHUNK:
+                raise mfile._damaged(offset, f'expected a CHUNK record, found '
+                                     f'{opcode_name(opcode)} (bad chunk index)')
+        except BagError as err:
+            chunk = mfile._chunk_at(offset)
+            if chunk is None:
+                raise
+            damage = BagError(f'{err}; the record is an intact chunk otherwise, and is read')
+            if self.on_error != 'skip':
+                raise damage from err
+            self.errors.append(damage)
+            return chunk[0]
+        return mfile._chunk_messages(body, offset)
 
     # -- decoding --------------------------------------------------------------------------------
     def decode(self, message: BagMessage) -> Any:

@@ -80,6 +80,40 @@ def parse_chunk(body: bytes) -> list[Schema | Channel | Message]:
     return records
 
 
+def salvage_definitions(body: bytes) -> list[Schema | Channel]:
+    """The SCHEMA and CHANNEL records at the start of a CHUNK body that fails `parse_chunk`
+    (a CRC mismatch, a corrupt message further on), read up to the first record that does not
+    parse. A writer puts a channel's definition in the chunk of its first message, so without
+    this one damaged chunk would lose every later message of its channels. Nothing comes of
+    a compressed chunk whose data no longer decompresses."""
+    try:
+        chunk = Chunk.read(ExactStream(io.BytesIO(body)))
+        data_stream, size = get_chunk_data_stream(chunk, validate_crc=False)
+        data = data_stream.read(size)
+    except Exception:  # noqa: BLE001  (fields that do not parse: nothing to salvage)
+        return []
+    records: list[Schema | Channel] = []
+    start = 0
+    while start + 9 <= len(data):
+        opcode, length = struct.unpack_from('<BQ', data, start)
+        end = start + 9 + length
+        if end > len(data):
+            break
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            stream = ExactStream(io.BytesIO(data[start + 9:end]))
+            try:
+                record = (Schema if opcode == Opcode.SCHEMA else Channel).read(stream)
+            except Exception:  # noqa: BLE001  (struct/utf-8 errors: damage starts here)
+                break
+            if stream.count != length:
+                break
+            records.append(record)
+        elif opcode != Opcode.MESSAGE:
+            break
+        start = end
+    return records
+
+
 def chunk_framed(body: bytes, length: int) -> bool:
     """Whether a CHUNK body of `length` bytes (body: at least its first 72, if it has as many)
     is exactly its fields: the compression name and the records' length add up to it."""
@@ -91,24 +125,42 @@ def chunk_framed(body: bytes, length: int) -> bool:
     return 40 + name + int.from_bytes(body[32 + name:40 + name], 'little') == length
 
 
+def _field(a: np.ndarray, offsets: np.ndarray, size: int) -> np.ndarray:
+    """Little-endian unsigned fields of `size` bytes at `offsets` of the byte array a."""
+    value = np.zeros(len(offsets), np.uint64)
+    for k in range(size):
+        value |= a[offsets + k].astype(np.uint64) << np.uint64(8 * k)
+    return value
+
+
 def framed_chunks(block: bytes, limit: int, room: int) -> list[int]:
     """Offsets i < limit in block where a CHUNK record that fits in `room` bytes (those from
     the block's start to the end of the file) and frames its length could start: its opcode,
     and fields that pass `chunk_framed`. Vectorised: no Python loop per byte."""
     a = np.frombuffer(block + bytes(CHUNK_HEAD), np.uint8)  # padded: every head is whole
     at = np.flatnonzero(a[:limit] == Opcode.CHUNK)
-
-    def field(offsets: np.ndarray, size: int) -> np.ndarray:
-        value = np.zeros(len(offsets), np.uint64)
-        for k in range(size):
-            value |= a[offsets + k].astype(np.uint64) << np.uint64(8 * k)
-        return value
-
-    length = field(at + 1, 8)
+    length = _field(a, at + 1, 8)
     keep = (length >= 40) & (length <= np.uint64(room))
     at, length = at[keep], length[keep]
-    name = field(at + 37, 4)
+    name = _field(a, at + 37, 4)
     keep = name <= 32
     at, length, name = at[keep], length[keep], name[keep]
-    records = field(at + 41 + name.astype(np.int64), 8)
+    records = _field(a, at + 41 + name.astype(np.int64), 8)
     return at[records + name + np.uint64(40) == length].tolist()
+
+
+def framed_messages(block: bytes, limit: int, room: int, channels: set[int]) -> list[int]:
+    """Offsets i < limit in block where a standalone MESSAGE record that fits in `room` bytes
+    (from the block's start to the end of the file) on one of `channels` could start: its
+    opcode, a length that holds the message fields and fits, a known channel id. Vectorised
+    like `framed_chunks`; the caller checks the records after each one."""
+    if not channels:
+        return []
+    a = np.frombuffer(block + bytes(9 + _MESSAGE_HEAD), np.uint8)
+    at = np.flatnonzero(a[:limit] == Opcode.MESSAGE)
+    length = _field(a, at + 1, 8)
+    keep = (length >= _MESSAGE_HEAD) & (length <= np.uint64(room))
+    at, length = at[keep], length[keep]
+    at = at[length.astype(np.int64) <= room - at - 9]
+    channel = _field(a, at + 9, 2)
+    return at[np.isin(channel, np.array(sorted(channels), np.uint64))].tolist()

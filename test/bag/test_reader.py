@@ -393,26 +393,58 @@ def _plain_mcap(path, **writer_options):
     return path
 
 
-def test_a_corrupt_standalone_message_is_skipped_to_the_footer_and_named(tmp_path):
-    path = _plain_mcap(tmp_path / 'unchunked.mcap', use_chunking=False)
+def _standalone_messages(path):
+    """The unchunked four-message file (as rosbag2's 'fastwrite' preset writes) and the
+    offsets of its MESSAGE records."""
+    path = _plain_mcap(path, use_chunking=False)
     data = bytearray(path.read_bytes())
     offsets, offset = [], 8
     while data[offset] != 0x0F:  # the data section's records, to its DATA_END
         if data[offset] == 0x05:
             offsets.append(offset)
         offset += 9 + struct.unpack('<Q', data[offset + 1:offset + 9])[0]
-    data[offsets[2] + 1:offsets[2] + 9] = struct.pack('<Q', 1 << 50)
+    return data, offsets
+
+
+@pytest.mark.parametrize(('bad', 'read', 'sync'), [(2, 'abd', 'MESSAGE'), (3, 'abc', 'FOOTER')],
+                         ids=['to-the-next-message', 'last-to-the-footer'])
+def test_a_corrupt_standalone_message_is_skipped_to_the_next_record_and_named(tmp_path, bad,
+                                                                              read, sync):
+    path = tmp_path / 'unchunked.mcap'
+    data, offsets = _standalone_messages(path)
+    data[offsets[bad] + 1:offsets[bad] + 9] = struct.pack('<Q', 1 << 50)
     path.write_bytes(bytes(data))
-    footer = len(data) - 8 - 29
+    at = offsets[bad + 1] if sync == 'MESSAGE' else len(data) - 8 - 29
+    expected = [
+        f'{path}: truncated MESSAGE record (needs {1 << 50} bytes, '
+        f'{len(data) - offsets[bad] - 9} left) at byte offset {offsets[bad]} (file size '
+        f'{len(data)}); the scan goes on at the {sync} record at byte offset {at} '
+        f'({at - offsets[bad]} bytes skipped)']
     with BagReader(path, on_error='skip') as reader:
-        # No chunk to resynchronise at, and standalone records carry no CRC: the scan goes on
-        # at the footer, and says so.
-        assert [m.msg.data for m in reader.messages()] == ['a', 'b']
-        assert [str(e) for e in reader.errors] == [
-            f'{path}: truncated MESSAGE record (needs {1 << 50} bytes, '
-            f'{len(data) - offsets[2] - 9} left) at byte offset {offsets[2]} (file size '
-            f'{len(data)}); the scan goes on at the FOOTER record at byte offset {footer} '
-            f'({footer - offsets[2]} bytes skipped)']
+        # Standalone records carry no CRC: a MESSAGE on a known channel is a sync point when
+        # the records after it fit too; else the scan goes on at the footer.
+        assert reader.message_count == 3
+        assert [m.msg.data for m in reader.messages()] == list(read)
+        assert [str(e) for e in reader.errors] == expected
+    with BagReader(path, on_error='stop') as reader:
+        assert [m.msg.data for m in reader.messages()] == list(read[:bad])
+        assert [str(e) for e in reader.errors] == expected
+
+
+def test_a_false_message_in_the_skipped_bytes_is_not_taken_for_a_sync_point(tmp_path):
+    path = tmp_path / 'unchunked.mcap'
+    data, offsets = _standalone_messages(path)
+    # Message 1 overwritten by garbage that starts a MESSAGE record on the bag's channel (the
+    # record fits) followed by bytes that are no record: only message 2 is a sync point.
+    length = offsets[2] - offsets[1]
+    fake = struct.pack('<BQHIQQ', 0x05, 22, 1, 0, T0, T0)
+    data[offsets[1]:offsets[2]] = (b'\x00' + fake).ljust(length, b'\x05')
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert [m.msg.data for m in reader.messages()] == ['a', 'c', 'd']
+        assert str(reader.errors[0]).endswith(
+            f'at byte offset {offsets[1]} (file size {len(data)}); the scan goes on at the '
+            f'MESSAGE record at byte offset {offsets[2]} ({length} bytes skipped)')
 
 
 def _fake_chunk(crc: int, overrun: int = 0) -> bytes:
@@ -494,3 +526,73 @@ def test_a_corrupt_summary_start_is_damage_and_the_records_are_scanned(tmp_path,
         assert reader.message_count == 5
         assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
         assert reader.errors == []
+
+
+# -- a damaged chunk that held the channel definitions ------------------------------------------
+def _chunk_records(data, chunk):
+    """Offsets (in the file) of the records inside an uncompressed chunk."""
+    start = chunk + 9 + 40  # record head, the chunk fields with an empty compression name
+    end = chunk + 9 + struct.unpack('<Q', data[chunk + 1:chunk + 9])[0]
+    offsets = []
+    while start < end:
+        offsets.append(start)
+        start += 9 + struct.unpack('<Q', data[start + 1:start + 9])[0]
+    return offsets
+
+
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_a_corrupt_first_chunk_keeps_its_channel_and_the_later_messages(tmp_path, compression):
+    path = tmp_path / 'first.mcap'
+    chunks, data = _unindexed_five_chunks(path, compression)
+    middle = chunks[0] + (chunks[1] - chunks[0]) // 2  # in the image of message 0
+    data[middle:middle + 16] = bytes(16)
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 4
+        assert reader.topics['/left/image_rect'].type == 'sensor_msgs/msg/Image'
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(1, 5)]
+        corrupt, cut = (str(e) for e in reader.errors)
+    assert re.fullmatch(rf'{path}: corrupt chunk \(CRCValidationError: .*\) at byte offset '
+                        rf'{chunks[0]} \(file size {len(data)}\)', corrupt)
+    assert cut.startswith(f'{path}: truncated record header')
+
+
+def test_messages_whose_channel_definition_is_lost_are_counted_as_damage(tmp_path):
+    path = tmp_path / 'lost.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    schema, channel, message = _chunk_records(data, chunks[0])
+    assert (data[schema], data[channel], data[message]) == (0x03, 0x04, 0x05)
+    data[channel] = 0x42  # the chunk fails its CRC, and its channel record cannot be read
+    path.write_bytes(bytes(data))
+    lost = (f'{path}: 4 messages are lost: no intact CHANNEL record names the topic of their '
+            f'channel (id (messages): 1 (4)); its definition was in damaged data before them')
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 0 and reader.topics == {}
+        assert [str(e) for e in reader.damage][1:] == [lost]
+        assert list(reader.messages()) == []
+        corrupt, counted, cut = (str(e) for e in reader.errors)
+    assert corrupt.startswith(f'{path}: corrupt chunk (') and counted == lost
+    assert cut.startswith(f'{path}: truncated record header')
+    with BagReader(path, on_error='stop') as reader:
+        assert list(reader.messages()) == [] and len(reader.errors) == 1
+
+
+@pytest.mark.parametrize('opcode', [0x42, 0x07])
+def test_an_indexed_chunk_whose_opcode_alone_is_corrupt_is_read_and_named(tmp_path, opcode):
+    path = tmp_path / 'indexed.mcap'
+    chunks = _five_chunk_bag(path)
+    data = bytearray(path.read_bytes())
+    bad = chunks[2].chunk_start_offset
+    data[bad] = opcode
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader._files[0].indexed  # read through the chunk index, not scanned
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert [str(e) for e in reader.errors] == [
+            f'{path}: ' + ('invalid record opcode 0x42 (not an MCAP record: garbage or '
+                           'overwritten data)' if opcode == 0x42 else
+                           'expected a CHUNK record, found MESSAGE_INDEX (bad chunk index)')
+            + f' at byte offset {bad} (file size {len(data)}); the record is an intact chunk '
+              f'otherwise, and is read']
+    with BagReader(path, on_error='stop') as reader:
+        assert _frames(reader) == [(T0, 0), (T0 + 1000, 1)] and len(reader.errors) == 1
