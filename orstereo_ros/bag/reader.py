@@ -33,6 +33,7 @@ from orstereo_ros.bag.records import (
     ExactStream,
     chunk_framed,
     framed_chunks,
+    framed_definitions,
     framed_messages,
     opcode_name,
     parse_chunk,
@@ -50,6 +51,7 @@ OnError = Literal['raise', 'stop', 'skip']
 Decoder = Literal['auto', 'installed', 'schema']
 _SYNC_BLOCK = 1 << 20  # bytes read at a time when a scan resynchronises after a corrupt record
 _SYNC_RECORDS = 3  # a standalone MESSAGE is a sync point when it and the next 2 records fit
+_ROS_NAME = re.compile(r'/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
 _SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
 
 
@@ -215,9 +217,10 @@ def read_custom_data(path: str | os.PathLike[str]) -> dict[str, str]:
 class _McapFile:
     """One MCAP storage file: summary when intact, a record scan when not."""
 
-    def __init__(self, path: Path, index: int) -> None:
+    def __init__(self, path: Path, index: int, topics: set[str] | None = None) -> None:
         self.path = path
         self.index = index
+        self._listed_topics = topics  # metadata.yaml's, which salvaged channels must name
         try:
             self.size = path.stat().st_size
             self.stream: BinaryIO = open(path, 'rb')  # noqa: SIM115  (closed in close())
@@ -231,7 +234,8 @@ class _McapFile:
         self.summary = None
         self.damage: BagError | None = None
         self.lost: BagError | None = None  # messages of channels whose definition was lost
-        self._orphans: dict[int, int] = {}  # channel id -> messages, in such a file
+        self._orphans: dict[int, list[int]] = {}  # channel id -> [messages, first, last time]
+        self._salvaged: dict[int, list[str]] = {}  # chunk offset -> topics _salvage added
         self.statistics: Statistics | None = None
         self.time_range: tuple[int, int] | None = None  # (first, last) log time, None if empty
         self._scanned = False
@@ -244,11 +248,14 @@ class _McapFile:
             crc_damage = self._summary_damage()
         except OSError:  # unreadable here: the scan below meets it and names it
             crc_damage, self.summary = None, None
+        if crc_damage is None and self.summary is not None:
+            crc_damage = self._index_damage()
         if crc_damage is not None:
             # A summary record that reads but is wrong (a skipped schema, channel or chunk
             # index) would lose topics or chunks silently: the records are scanned instead.
             self.summary = None
-        if self.summary is not None and (self.summary.chunk_indexes or not self._has_messages()):
+        if (self.summary is not None and self.summary.statistics is not None
+                and (self.summary.chunk_indexes or not self._has_messages())):
             self.indexed = True
             self.schemas = dict(self.summary.schemas)
             for channel in self.summary.channels.values():
@@ -262,11 +269,18 @@ class _McapFile:
                     if cid in self.channels:
                         self.channels[cid].message_count = count
         else:
-            # Truncated (no footer) or unindexed: scan the records once for channels and counts.
+            # Truncated (no footer), unindexed or without statistics: scan the records once for
+            # channels and counts. An intact summary still defines the channels (a damaged
+            # CHANNEL record loses no message) and says how many messages the records hold.
             self.indexed = False
+            if self.summary is not None:
+                self.schemas = dict(self.summary.schemas)
+                for channel in self.summary.channels.values():
+                    self._add_channel(channel)
             for _ in self._scan_messages(None):
                 pass
             self.damage = self.damage or crc_damage
+            self._count_shortfall()
 
     def _tail_footer(self) -> bytes | None:
         """The FOOTER record at the end of the file, when it is there and the magic follows."""
@@ -317,6 +331,44 @@ class _McapFile:
                 f'{crc:#010x}; {scanned})')
         return self._damaged(start, what)
 
+    def _index_damage(self) -> BagError | None:
+        """The damage when a summary (whose CRC passed or was not written) disagrees with
+        itself or the file: a chunk index outside the records, a channel its indexes or
+        statistics list that it does not define, or fewer chunk indexes than its STATISTICS
+        count (a summary record lost unseen), else None."""
+        summary = self.summary
+        scanned = 'the records were scanned instead'
+        for index in summary.chunk_indexes:
+            if index.chunk_start_offset + index.chunk_length > self.size:
+                what = (f'chunk index of a chunk at byte offset {index.chunk_start_offset} '
+                        f'({index.chunk_length} bytes) past the end of the file ({scanned})')
+                return self._damaged(self.size, what)
+        listed = {cid for index in summary.chunk_indexes for cid in index.message_index_offsets}
+        if summary.statistics is not None:
+            listed |= set(summary.statistics.channel_message_counts)
+        undefined = sorted(listed - set(summary.channels))
+        if undefined:
+            what = (f'summary without the CHANNEL record of channel id '
+                    f'{", ".join(map(str, undefined))}, which its indexes list ({scanned})')
+            return self._damaged(self.size, what)
+        stats = summary.statistics
+        if stats is not None and stats.chunk_count != len(summary.chunk_indexes):
+            what = (f'summary with {len(summary.chunk_indexes)} chunk indexes where its '
+                    f'STATISTICS count {stats.chunk_count} chunks ({scanned})')
+            return self._damaged(self.size, what)
+        return None
+
+    def _count_shortfall(self) -> None:
+        """After the first scan of a file with an intact summary: the messages its STATISTICS
+        count that the records did not give (records not readable as messages) are lost."""
+        stats = self.summary.statistics if self.summary is not None else None
+        found = sum(ch.message_count for ch in self.channels.values())
+        if stats is None or self.lost is not None or stats.message_count <= found:
+            return
+        self.lost = BagError(
+            f'{self.path}: {stats.message_count - found} message(s) lost: the summary counts '
+            f'{stats.message_count}, the records hold {found} that can be read')
+
     def _has_messages(self) -> bool:
         stats = self.summary.statistics if self.summary else None
         return stats is None or stats.message_count > 0
@@ -345,6 +397,8 @@ class _McapFile:
     def _read_record(self, offset: int) -> tuple[int, bytes, int]:
         """(opcode, body, next offset) of the record at offset; BagError when cut or bad
         (_RecordDamage for a bad opcode or length, after which a scan resynchronises)."""
+        if not 0 <= offset <= self.size:
+            raise self._damaged(offset, 'record offset outside the file')
         self.stream.seek(offset)
         head = self.stream.read(9)
         if len(head) < 9:
@@ -394,7 +448,7 @@ class _McapFile:
                     self._add_channel(channel)
         except Exception as err:  # noqa: BLE001  (struct/utf-8/short reads: a corrupt record)
             what = f'unreadable {opcode_name(opcode)} record ({type(err).__name__}: {err})'
-            raise self._damaged(offset, what, _RecordDamage) from err
+            raise self._damaged(offset, what, _BodyDamage) from err
         return []
 
     def _chunk_at(self, offset: int, head: bytes | None = None
@@ -414,36 +468,62 @@ class _McapFile:
         except BagError:
             return None
 
-    def _salvage(self, body: bytes) -> None:
+    def _salvage(self, body: bytes) -> list[str]:
         """Register the schemas and channels a damaged chunk still holds (`salvage_definitions`),
-        so that the later messages of its channels are read."""
+        so that the later messages of its channels are read; the topics of the channels it
+        adds. A channel whose topic is not a ROS name, or not one metadata.yaml lists, is left
+        out (its definition is the damaged part)."""
+        added = []
         for record in salvage_definitions(body):
             if isinstance(record, Schema):
                 self.schemas.setdefault(record.id, record)
-            elif record.id not in self.channels:
+            elif record.id not in self.channels and _ROS_NAME.fullmatch(record.topic) and (
+                    self._listed_topics is None or record.topic in self._listed_topics):
                 self._add_channel(record)
+                added.append(record.topic)
+        return added
 
-    def _records_fit(self, offset: int, count: int) -> bool:
+    def _records_fit(self, offset: int, count: int, any_channel: bool = False) -> bool:
         """Whether `count` records from offset have heads that fit: defined opcodes, lengths
         inside the file, a MESSAGE's fields and a known channel, a CHUNK's framing; a
-        DATA_END or FOOTER record ends the check early."""
-        for _ in range(count):
+        DATA_END or FOOTER record ends the check, and so does the end of a file without a
+        footer after the first record (or in the head of a MESSAGE or CHUNK it cuts).
+        any_channel: a MESSAGE's channel need not be known yet (after a damaged definition).
+        """
+        cut = self._tail_footer() is None  # a file a killed recorder left: cut anywhere
+        for i in range(count):
             self.stream.seek(offset)
             head = self.stream.read(CHUNK_HEAD)
             if len(head) < 9:
-                return False
+                return cut and i > 0
             opcode, length = struct.unpack_from('<BQ', head)
+            if cut and i > 0 and length > self.size - offset - 9:  # the record the cut ends
+                return (opcode == Opcode.CHUNK and chunk_framed(head[9:], length)) or (
+                    opcode == Opcode.MESSAGE and len(head) >= 11 and length >= 22
+                    and int.from_bytes(head[9:11], 'little') in self.channels)
             if opcode not in OPCODES or length > self.size - offset - 9:
                 return False
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 return True
-            if opcode == Opcode.MESSAGE and (
-                    length < 22 or int.from_bytes(head[9:11], 'little') not in self.channels):
+            if opcode == Opcode.MESSAGE and (length < 22 or not any_channel and int.from_bytes(
+                    head[9:11], 'little') not in self.channels):
                 return False
             if opcode == Opcode.CHUNK and not chunk_framed(head[9:], length):
                 return False
             offset += 9 + length
         return True
+
+    def _definition_at(self, offset: int) -> bool:
+        """Whether a SCHEMA or CHANNEL record that parses exactly (its fields fill its length)
+        starts at offset, with records that fit after it (`_records_fit`)."""
+        try:
+            opcode, body, next_offset = self._read_record(offset)
+            stream = ExactStream(io.BytesIO(body))
+            (Schema if opcode == Opcode.SCHEMA else Channel).read(stream)
+        except Exception:  # noqa: BLE001  (struct/utf-8 errors, a record that does not fit)
+            return False
+        return stream.count == len(body) and self._records_fit(next_offset, _SYNC_RECORDS - 1,
+                                                               any_channel=True)
 
     def _resync(self, start: int, standalone: bool
                 ) -> tuple[int, str, tuple[list[Message], int] | None] | None:
@@ -451,7 +531,8 @@ class _McapFile:
         corrupt record: the first intact CHUNK record at or after `start` (`_chunk_at`) or,
         when `standalone` (a file whose scan has met no chunk: its messages are records of
         their own), standalone MESSAGE record on a known channel that begins _SYNC_RECORDS
-        records that fit (`_records_fit`; such records carry no CRC), else the FOOTER record
+        records that fit (`_records_fit`; such records carry no CRC) or SCHEMA or CHANNEL
+        record that parses exactly (`_definition_at`), else the FOOTER record
         at the end of the file when it is intact and at or after `start`; None when none is.
         A chunked file's MESSAGE records inside a damaged chunk are never sync points.
 
@@ -470,14 +551,18 @@ class _McapFile:
             if limit <= 0:
                 break
             room = self.size - pos
-            for i in sorted(framed_chunks(block, limit, room)
+            definitions = framed_definitions(block, limit, room) if standalone else []
+            for i in sorted(framed_chunks(block, limit, room) + definitions
                             + framed_messages(block, limit, room, channels)):
                 if block[i] == Opcode.CHUNK:
                     chunk = self._chunk_at(pos + i, block[i:i + CHUNK_HEAD])
                     if chunk is not None:
                         return pos + i, 'CHUNK', chunk
-                elif self._records_fit(pos + i, _SYNC_RECORDS):
-                    return pos + i, 'MESSAGE', None
+                elif block[i] == Opcode.MESSAGE:
+                    if self._records_fit(pos + i, _SYNC_RECORDS):
+                        return pos + i, 'MESSAGE', None
+                elif self._definition_at(pos + i):
+                    return pos + i, opcode_name(block[i]), None
             pos += limit
         return (footer, 'FOOTER', None) if end == footer else None
 
@@ -503,6 +588,13 @@ class _McapFile:
         offset = resume = len(MAGIC)  # resume: where a resync searches from
         resynced: tuple[int, tuple[list[Message], int]] | None = None  # a chunk _resync read
         chunked = lost_told = False
+        copies: dict[int, int] = {}  # hash of a CHUNK or MESSAGE record's body -> its offset
+
+        def tell_lost() -> None:  # once per later scan, before the damage that ends it
+            nonlocal lost_told
+            if not first and self.lost is not None and not lost_told:
+                lost_told = True
+                corrupt(self.lost)
 
         def corrupt(err: BagError) -> None:
             if not first and on_corrupt is None:
@@ -520,9 +612,16 @@ class _McapFile:
                     else:
                         opcode, body, next_offset = self._read_record(offset)
                         msgs = self._checked_messages(opcode, body, offset, next_offset,
-                                                      first, corrupt)
+                                                      first, chunked, corrupt)
                         if msgs is None:
                             break  # the FOOTER and the closing magic
+                        if opcode in (Opcode.CHUNK, Opcode.MESSAGE):
+                            copy = copies.setdefault(hash(body), offset)
+                            if copy != offset:
+                                corrupt(self._damaged(offset, f'{opcode_name(opcode)} record '
+                                                      f'identical to the one at byte offset '
+                                                      f'{copy} (a copy, skipped)'))
+                                msgs = []
                     resynced = None
                 except _RecordDamage as err:
                     chunk = self._chunk_at(offset)
@@ -530,6 +629,12 @@ class _McapFile:
                         corrupt(BagError(f'{err}; the record is an intact chunk otherwise, and '
                                          f'is read'))
                         (msgs, next_offset), opcode = chunk, Opcode.CHUNK
+                    elif isinstance(err, _BodyDamage) and self._records_fit(
+                            next_offset, _SYNC_RECORDS, any_channel=True):
+                        corrupt(BagError(f'{err}; the scan goes on at the next record, at byte '
+                                         f'offset {next_offset}'))
+                        offset = resume = next_offset
+                        continue
                     else:
                         found = self._resync(resume, standalone=not chunked)
                         if found is None:
@@ -546,10 +651,12 @@ class _McapFile:
                 for m in msgs:
                     if m.channel_id not in self.channels:
                         if first:
-                            self._orphans[m.channel_id] = self._orphans.get(m.channel_id, 0) + 1
-                        elif self.lost is not None and not lost_told:
-                            lost_told = True
-                            corrupt(self.lost)
+                            orphan = self._orphans.setdefault(m.channel_id,
+                                                              [0, m.log_time, m.log_time])
+                            orphan[0] += 1
+                            orphan[1:] = min(orphan[1], m.log_time), max(orphan[2], m.log_time)
+                        else:
+                            tell_lost()
                         continue
                     if first:
                         self.channels[m.channel_id].message_count += 1
@@ -560,9 +667,13 @@ class _McapFile:
                 # A record whose length is not checked may hide the start of the next one.
                 resume = next_offset if opcode == Opcode.CHUNK else offset + 1
                 offset = next_offset
+            tell_lost()
         except BagError as err:
             if first:
                 self.damage = self.damage or err
+            elif on_corrupt is not None and self.lost is not None and not lost_told:
+                lost_told = True
+                on_corrupt(self.lost)
             if wanted is not None:
                 raise
         except Exception as err:  # noqa: BLE001
@@ -573,24 +684,40 @@ class _McapFile:
                 raise damage from err
         finally:
             self._scanned = True
-            if first and self._orphans:
-                ids = ', '.join(f'{cid} ({n})' for cid, n in sorted(self._orphans.items()))
-                self.lost = BagError(
-                    f'{self.path}: {sum(self._orphans.values())} messages are lost: no intact '
-                    f'CHANNEL record names the topic of their channel (id (messages): {ids}); '
-                    f'its definition was in damaged data before them')
+            if first:
+                self._settle_orphans()
+
+    def _settle_orphans(self) -> None:
+        """After the first scan: messages met before their channel's definition (records out
+        of order) are counted, as the later scans read them; the others are lost (self.lost)."""
+        for cid in [cid for cid in self._orphans if cid in self.channels]:
+            count, lo, hi = self._orphans.pop(cid)
+            self.channels[cid].message_count += count
+            first, last = self.time_range or (lo, hi)
+            self.time_range = (min(first, lo), max(last, hi))
+        if self._orphans:
+            ids = ', '.join(f'{cid} ({n})' for cid, (n, _, _) in sorted(self._orphans.items()))
+            self.lost = BagError(
+                f'{self.path}: {sum(n for n, _, _ in self._orphans.values())} message(s) lost: '
+                f'no intact CHANNEL record names the topic of their channel (id (messages): '
+                f'{ids}); its definition was in damaged data before them')
 
     def _checked_messages(self, opcode: int, body: bytes, offset: int, next_offset: int,
-                          salvage: bool, corrupt: Callable[[BagError], None]
+                          salvage: bool, chunked: bool, corrupt: Callable[[BagError], None]
                           ) -> list[Message] | None:
         """The messages of a record a scan read whole; None at the FOOTER with the closing magic
-        after it. BagError for damage that ends the scan, _RecordDamage for a corrupt record;
-        a chunk that does not decode is `corrupt` (after `_salvage` when `salvage`: the first
-        scan) and gives no messages."""
+        after it. BagError for damage that ends the scan, _RecordDamage for a corrupt record
+        (a standalone MESSAGE once the scan has met a chunk, `chunked`, is one: writers put
+        every message of a chunked file in chunks); a chunk that does not decode is `corrupt`
+        (after `_salvage` when `salvage`: the first scan; the later ones name what it added)
+        and gives no messages."""
         if offset == len(MAGIC) and opcode != Opcode.HEADER:
             what = (f'expected the HEADER record after the magic, found a '
                     f'{opcode_name(opcode)} record')
-            raise self._damaged(offset, what)
+            raise self._damaged(offset, what, _RecordDamage)
+        if opcode == Opcode.MESSAGE and chunked:
+            raise self._damaged(offset, 'MESSAGE record outside the chunks of a chunked file',
+                                _RecordDamage)
         if opcode == Opcode.FOOTER:
             magic = self.stream.read(len(MAGIC))
             if magic == MAGIC:
@@ -613,7 +740,12 @@ class _McapFile:
             return self._chunk_messages(body, offset)
         except BagError as err:
             if salvage:
-                self._salvage(body)
+                self._salvaged[offset] = self._salvage(body)
+            topics = self._salvaged.get(offset)
+            if topics:
+                err = BagError(f'{err}; the CHANNEL records before its damage are read without a '
+                               f'check, so that the later messages of {", ".join(topics)} are '
+                               f'read')
             corrupt(err)
             return []
 
@@ -623,6 +755,10 @@ class _McapFile:
 
 class _RecordDamage(BagError):
     """A corrupt record (bad opcode, a length that does not fit): a scan resynchronises."""
+
+
+class _BodyDamage(_RecordDamage):
+    """A record whose head fits and whose body does not parse: a scan may go on after it."""
 
 
 class BagReader:
@@ -661,8 +797,10 @@ class BagReader:
         self._files: list[_McapFile] = []
         self._decoders: dict[tuple[int, int], Callable[[bytes], Any]] = {}
         try:
+            listed = ({t.name for t in self.metadata.topics}
+                      if self.metadata is not None and self.metadata.topics else None)
             for i, p in enumerate(paths):
-                self._files.append(_McapFile(p, i))
+                self._files.append(_McapFile(p, i, listed))
         except BaseException:
             self.close()
             raise
@@ -795,8 +933,10 @@ class BagReader:
         if not wanted and mfile.damage is None and mfile.lost is None:
             return  # (damage is told whatever the topics asked for: it may hide them)
 
-        def keep(m: Message) -> bool:
-            return (m.channel_id in wanted and (start is None or m.log_time >= start)
+        def keep(m: Message) -> bool:  # (a channel a chunk defined after the start counts too)
+            ch = mfile.channels.get(m.channel_id)
+            return (ch is not None and (topics is None or ch.topic in topics)
+                    and (start is None or m.log_time >= start)
                     and (stop is None or m.log_time < stop))
 
         heap: list[_Pending] = []
@@ -825,11 +965,22 @@ class BagReader:
                     if self._handle(err):
                         return
                     continue
+                unknown = sorted({m.channel_id for m in records
+                                  if m.channel_id not in mfile.channels})
                 for m in records:
                     if keep(m):
                         heapq.heappush(heap, _Pending(m.log_time, order, mfile.index, m.channel_id,
                                                       m.publish_time, m.data, chunk_offset))
                         order += 1
+                if unknown:  # a channel id damaged where no CRC guards it (rosbag2 writes none)
+                    count = sum(m.channel_id in unknown for m in records)
+                    ids = ', '.join(str(cid) for cid in unknown)
+                    err = mfile._damaged(chunk_offset, f'chunk with {count} message(s) on channel '
+                                         f'id {ids}, which no CHANNEL record defines (not read)')
+                    if self._handle(err):
+                        while heap:
+                            yield heapq.heappop(heap)
+                        return
         else:
             skip = self.errors.append if self.on_error == 'skip' else None
             try:

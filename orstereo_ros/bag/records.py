@@ -149,6 +149,16 @@ def framed_chunks(block: bytes, limit: int, room: int) -> list[int]:
     return at[records + name + np.uint64(40) == length].tolist()
 
 
+def _fitting(a: np.ndarray, limit: int, room: int, opcode: int, min_length: int) -> np.ndarray:
+    """Offsets i < limit in the padded byte array a of records with this opcode whose length
+    is at least min_length and fits in room - i - 9 bytes."""
+    at = np.flatnonzero(a[:limit] == opcode)
+    length = _field(a, at + 1, 8)
+    keep = (length >= min_length) & (length <= np.uint64(room))
+    at, length = at[keep], length[keep]
+    return at[length.astype(np.int64) <= room - at - 9]
+
+
 def framed_messages(block: bytes, limit: int, room: int, channels: set[int]) -> list[int]:
     """Offsets i < limit in block where a standalone MESSAGE record that fits in `room` bytes
     (from the block's start to the end of the file) on one of `channels` could start: its
@@ -157,10 +167,15 @@ def framed_messages(block: bytes, limit: int, room: int, channels: set[int]) -> 
     if not channels:
         return []
     a = np.frombuffer(block + bytes(9 + _MESSAGE_HEAD), np.uint8)
-    at = np.flatnonzero(a[:limit] == Opcode.MESSAGE)
-    length = _field(a, at + 1, 8)
-    keep = (length >= _MESSAGE_HEAD) & (length <= np.uint64(room))
-    at, length = at[keep], length[keep]
-    at = at[length.astype(np.int64) <= room - at - 9]
+    at = _fitting(a, limit, room, Opcode.MESSAGE, _MESSAGE_HEAD)
     channel = _field(a, at + 9, 2)
     return at[np.isin(channel, np.array(sorted(channels), np.uint64))].tolist()
+
+
+def framed_definitions(block: bytes, limit: int, room: int) -> list[int]:
+    """Offsets i < limit in block where a standalone SCHEMA or CHANNEL record that fits in
+    `room` bytes could start (its opcode, a length that holds its fixed fields); the caller
+    parses each one."""
+    a = np.frombuffer(block + bytes(9), np.uint8)
+    return sorted(_fitting(a, limit, room, Opcode.SCHEMA, 14).tolist()
+                  + _fitting(a, limit, room, Opcode.CHANNEL, 16).tolist())

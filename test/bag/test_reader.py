@@ -406,26 +406,30 @@ def _standalone_messages(path):
     return data, offsets
 
 
-@pytest.mark.parametrize(('bad', 'read', 'sync'), [(2, 'abd', 'MESSAGE'), (3, 'abc', 'FOOTER')],
-                         ids=['to-the-next-message', 'last-to-the-footer'])
+@pytest.mark.parametrize(('bad', 'read', 'sync'), [(2, 'abd', 'MESSAGE'), (3, 'abc', 'SCHEMA')],
+                         ids=['to-the-next-message', 'last-to-the-summary'])
 def test_a_corrupt_standalone_message_is_skipped_to_the_next_record_and_named(tmp_path, bad,
                                                                               read, sync):
     path = tmp_path / 'unchunked.mcap'
     data, offsets = _standalone_messages(path)
     data[offsets[bad] + 1:offsets[bad] + 9] = struct.pack('<Q', 1 << 50)
     path.write_bytes(bytes(data))
-    at = offsets[bad + 1] if sync == 'MESSAGE' else len(data) - 8 - 29
+    # After the last message: the summary section's first record (a SCHEMA, read again).
+    at = offsets[bad + 1] if sync == 'MESSAGE' else struct.unpack('<Q', data[-28:-20])[0]
     expected = [
         f'{path}: truncated MESSAGE record (needs {1 << 50} bytes, '
         f'{len(data) - offsets[bad] - 9} left) at byte offset {offsets[bad]} (file size '
         f'{len(data)}); the scan goes on at the {sync} record at byte offset {at} '
         f'({at - offsets[bad]} bytes skipped)']
+    # The intact summary counts what the records no longer give.
+    lost = f'{path}: 1 message(s) lost: the summary counts 4, the records hold 3 that can be read'
     with BagReader(path, on_error='skip') as reader:
         # Standalone records carry no CRC: a MESSAGE on a known channel is a sync point when
-        # the records after it fit too; else the scan goes on at the footer.
+        # the records after it fit too, and so is a SCHEMA or CHANNEL record that parses.
         assert reader.message_count == 3
         assert [m.msg.data for m in reader.messages()] == list(read)
-        assert [str(e) for e in reader.errors] == expected
+        assert [str(e) for e in reader.errors] == expected + [lost]
+        assert [str(e) for e in reader.damage] == expected + [lost]
     with BagReader(path, on_error='stop') as reader:
         assert [m.msg.data for m in reader.messages()] == list(read[:bad])
         assert [str(e) for e in reader.errors] == expected
@@ -553,7 +557,9 @@ def test_a_corrupt_first_chunk_keeps_its_channel_and_the_later_messages(tmp_path
         assert _frames(reader) == [(T0 + i * 1000, i) for i in range(1, 5)]
         corrupt, cut = (str(e) for e in reader.errors)
     assert re.fullmatch(rf'{path}: corrupt chunk \(CRCValidationError: .*\) at byte offset '
-                        rf'{chunks[0]} \(file size {len(data)}\)', corrupt)
+                        rf'{chunks[0]} \(file size {len(data)}\); the CHANNEL records before '
+                        rf'its damage are read without a check, so that the later messages of '
+                        rf'/left/image_rect are read', corrupt)
     assert cut.startswith(f'{path}: truncated record header')
 
 
@@ -564,7 +570,7 @@ def test_messages_whose_channel_definition_is_lost_are_counted_as_damage(tmp_pat
     assert (data[schema], data[channel], data[message]) == (0x03, 0x04, 0x05)
     data[channel] = 0x42  # the chunk fails its CRC, and its channel record cannot be read
     path.write_bytes(bytes(data))
-    lost = (f'{path}: 4 messages are lost: no intact CHANNEL record names the topic of their '
+    lost = (f'{path}: 4 message(s) lost: no intact CHANNEL record names the topic of their '
             f'channel (id (messages): 1 (4)); its definition was in damaged data before them')
     with BagReader(path, on_error='skip') as reader:
         assert reader.message_count == 0 and reader.topics == {}
@@ -596,3 +602,161 @@ def test_an_indexed_chunk_whose_opcode_alone_is_corrupt_is_read_and_named(tmp_pa
               f'otherwise, and is read']
     with BagReader(path, on_error='stop') as reader:
         assert _frames(reader) == [(T0, 0), (T0 + 1000, 1)] and len(reader.errors) == 1
+
+
+# -- summaries that cannot be trusted, records out of place -------------------------------------
+def _records(data):
+    """(offset, opcode) of the records from the magic to the footer."""
+    out, offset = [], 8
+    while offset < len(data) - 8:
+        out.append((offset, data[offset]))
+        offset += 9 + struct.unpack('<Q', data[offset + 1:offset + 9])[0]
+    return out
+
+
+def _strings(reader):
+    return [m.msg.data for m in reader.messages()]
+
+
+@pytest.mark.parametrize('fault', ['index-lost', 'offset-past-the-end'])
+def test_a_summary_without_a_crc_that_disagrees_with_itself_is_scanned(tmp_path, fault):
+    path = _plain_mcap(tmp_path / 'nocrc.mcap', chunk_size=10, enable_crcs=False)
+    data = bytearray(path.read_bytes())
+    index = [o for o, op in _records(data) if op == 0x08][1]  # the second CHUNK_INDEX
+    if fault == 'index-lost':
+        data[index] = 0x80  # a user record now, which summary readers skip
+    else:
+        data[index + 9 + 16 + 7] ^= 0x80  # chunk_start_offset far past the end of the file
+    path.write_bytes(bytes(data))
+    what = ('summary with 3 chunk indexes where its STATISTICS count 4 chunks' if
+            fault == 'index-lost' else 'chunk index of a chunk at byte offset')
+    with BagReader(path, on_error='skip') as reader:
+        assert not reader._files[0].indexed
+        assert reader.message_count == 4 and _strings(reader) == ['a', 'b', 'c', 'd']
+        assert reader.errors == [] and len(reader.damage) == 1
+        assert str(reader.damage[0]).startswith(f'{path}: {what}')
+
+
+def test_a_standalone_file_with_an_intact_summary_counts_and_defines_from_it(tmp_path):
+    path = tmp_path / 'unchunked.mcap'
+    data, offsets = _standalone_messages(path)
+    channel = next(o for o, op in _records(data) if op == 0x04)
+    data[channel] = 0x80  # the data section's CHANNEL record becomes a user record
+    data[offsets[1]] = 0x81  # and so does message 1
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.topics['/chatter'].message_count == 3  # the summary's channel
+        assert _strings(reader) == ['a', 'c', 'd']
+        assert [str(e) for e in reader.errors] == [
+            f'{path}: 1 message(s) lost: the summary counts 4, the records hold 3 that can be '
+            f'read']
+
+
+def test_a_standalone_file_skips_a_definition_whose_body_does_not_parse(tmp_path):
+    path = tmp_path / 'schema.mcap'
+    data, offsets = _standalone_messages(path)
+    schema = next(o for o, op in _records(data) if op == 0x03)
+    data[schema + 11] ^= 0x01  # the schema name's length: the body runs past its record
+    data = data[:next(o for o, op in _records(data) if op == 0x0F)]  # cut: no summary
+    path.write_bytes(bytes(data))
+    after = schema + 9 + struct.unpack('<Q', data[schema + 1:schema + 9])[0]
+    with BagReader(path, on_error='skip') as reader:
+        assert [m.log_time_ns for m in reader.messages(decode=False)] == [T0 + i for i in range(4)]
+        assert str(reader.errors[0]).endswith(
+            f'at byte offset {schema} (file size {len(data)}); the scan goes on at the next '
+            f'record, at byte offset {after}')
+
+
+def test_the_tail_of_a_cut_standalone_file_is_read_after_damage(tmp_path):
+    path = tmp_path / 'tail.mcap'
+    data, offsets = _standalone_messages(path)
+    data[offsets[1] + 1:offsets[1] + 9] = struct.pack('<Q', 1 << 50)
+    data = data[:offsets[3] + 20]  # cut inside the last message
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert _strings(reader) == ['a', 'c']  # c: two records before the cut
+        assert 'the scan goes on at the MESSAGE record at byte offset ' \
+               f'{offsets[2]}' in str(reader.errors[0])
+
+
+def test_a_header_with_a_wrong_opcode_is_resynchronised(tmp_path):
+    path = tmp_path / 'header.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    data[8] = 0x80
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert str(reader.errors[0]) == (
+            f'{path}: expected the HEADER record after the magic, found a opcode-0x80 record at '
+            f'byte offset 8 (file size {len(data)}); the scan goes on at the CHUNK record at '
+            f'byte offset {chunks[0]} ({chunks[0] - 8} bytes skipped)')
+
+
+def test_a_message_record_between_chunks_is_damage_not_a_message(tmp_path):
+    path = tmp_path / 'index.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    index = chunks[1] + 9 + struct.unpack('<Q', data[chunks[1] + 1:chunks[1] + 9])[0]
+    assert data[index] == 0x07
+    data[index] = 0x05  # the MESSAGE_INDEX after chunk 1 reads as a message on channel 1
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert str(reader.errors[0]) == (
+            f'{path}: MESSAGE record outside the chunks of a chunked file at byte offset '
+            f'{index} (file size {len(data)}); the scan goes on at the CHUNK record at byte '
+            f'offset {chunks[2]} ({chunks[2] - index} bytes skipped)')
+
+
+def test_a_copied_chunk_is_read_once_and_named(tmp_path):
+    path = tmp_path / 'copy.mcap'
+    chunks, data = _unindexed_five_chunks(path)
+    copy = bytes(data[chunks[1]:chunks[2]])  # chunk 1 and its MESSAGE_INDEX, again
+    data[chunks[2]:chunks[2]] = copy
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader.message_count == 5
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
+        assert str(reader.errors[0]) == (
+            f'{path}: CHUNK record identical to the one at byte offset {chunks[1]} (a copy, '
+            f'skipped) at byte offset {chunks[2]} (file size {len(data)})')
+
+
+def test_a_file_without_statistics_is_counted_by_a_scan(tmp_path):
+    path = _plain_mcap(tmp_path / 'nostats.mcap', chunk_size=10, use_statistics=False)
+    with BagReader(path) as reader:
+        assert reader.message_count == 4 and reader.time_range() == (T0, T0 + 3)
+        assert _strings(reader) == ['a', 'b', 'c', 'd'] and reader.damage == []
+
+
+def test_an_indexed_message_on_an_undefined_channel_is_named(tmp_path):
+    path = tmp_path / 'channel.mcap'
+    chunks = _five_chunk_bag(path)
+    data = bytearray(path.read_bytes())
+    chunk = chunks[3].chunk_start_offset
+    message = _chunk_records(data, chunk)[-1]
+    data[message + 9:message + 11] = struct.pack('<H', 7)  # its channel id
+    old_crc = data[chunk + 9 + 24:chunk + 9 + 28]
+    data[chunk + 9 + 24:chunk + 9 + 28] = bytes(4)  # no CRC (as rosbag2 writes chunks)
+    assert old_crc != bytes(4)
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert reader._files[0].indexed
+        assert _frames(reader) == [(T0 + i * 1000, i) for i in (0, 1, 2, 4)]
+        assert [str(e) for e in reader.errors] == [
+            f'{path}: chunk with 1 message(s) on channel id 7, which no CHANNEL record defines '
+            f'(not read) at byte offset {chunk} (file size {len(data)})']
+
+
+def test_a_standalone_file_resynchronises_at_a_definition_after_a_damaged_header(tmp_path):
+    path = tmp_path / 'header.mcap'
+    data, offsets = _standalone_messages(path)
+    records = _records(data)
+    schema = next(o for o, op in records if op == 0x03)
+    data = data[:next(o for o, op in records if op == 0x0F)]  # cut: no summary to define them
+    data[9:17] = struct.pack('<Q', 1 << 40)  # the HEADER's length
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert [m.log_time_ns for m in reader.messages()] == [T0 + i for i in range(4)]
+        assert str(reader.errors[0]).endswith(
+            f'the scan goes on at the SCHEMA record at byte offset {schema} '
+            f'({schema - 8} bytes skipped)')
