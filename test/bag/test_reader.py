@@ -679,32 +679,26 @@ def test_the_tail_of_a_cut_standalone_file_is_read_after_damage(tmp_path):
                f'{offsets[2]}' in str(reader.errors[0])
 
 
-def test_a_header_with_a_wrong_opcode_is_resynchronised(tmp_path):
-    path = tmp_path / 'header.mcap'
+@pytest.mark.parametrize('where', ['header', 'between-chunks'])
+def test_a_record_out_of_place_is_damage_and_resynchronised(tmp_path, where):
+    path = tmp_path / 'place.mcap'
     chunks, data = _unindexed_five_chunks(path)
-    data[8] = 0x80
+    if where == 'header':
+        bad, sync = 8, chunks[0]
+        data[bad] = 0x80
+        what = 'expected the HEADER record after the magic, found a opcode-0x80 record'
+    else:  # the MESSAGE_INDEX after chunk 1 reads as a message on channel 1
+        bad, sync = chunks[1] + 9 + struct.unpack('<Q', data[chunks[1] + 1:chunks[1] + 9])[0], \
+            chunks[2]
+        assert data[bad] == 0x07
+        data[bad] = 0x05
+        what = 'MESSAGE record outside the chunks of a chunked file'
     path.write_bytes(bytes(data))
     with BagReader(path, on_error='skip') as reader:
         assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
         assert str(reader.errors[0]) == (
-            f'{path}: expected the HEADER record after the magic, found a opcode-0x80 record at '
-            f'byte offset 8 (file size {len(data)}); the scan goes on at the CHUNK record at '
-            f'byte offset {chunks[0]} ({chunks[0] - 8} bytes skipped)')
-
-
-def test_a_message_record_between_chunks_is_damage_not_a_message(tmp_path):
-    path = tmp_path / 'index.mcap'
-    chunks, data = _unindexed_five_chunks(path)
-    index = chunks[1] + 9 + struct.unpack('<Q', data[chunks[1] + 1:chunks[1] + 9])[0]
-    assert data[index] == 0x07
-    data[index] = 0x05  # the MESSAGE_INDEX after chunk 1 reads as a message on channel 1
-    path.write_bytes(bytes(data))
-    with BagReader(path, on_error='skip') as reader:
-        assert _frames(reader) == [(T0 + i * 1000, i) for i in range(5)]
-        assert str(reader.errors[0]) == (
-            f'{path}: MESSAGE record outside the chunks of a chunked file at byte offset '
-            f'{index} (file size {len(data)}); the scan goes on at the CHUNK record at byte '
-            f'offset {chunks[2]} ({chunks[2] - index} bytes skipped)')
+            f'{path}: {what} at byte offset {bad} (file size {len(data)}); the scan goes on at '
+            f'the CHUNK record at byte offset {sync} ({sync - bad} bytes skipped)')
 
 
 def test_a_copied_chunk_is_read_once_and_named(tmp_path):
