@@ -801,9 +801,23 @@ class BagReader:
                       if self.metadata is not None and self.metadata.topics else None)
             for i, p in enumerate(paths):
                 self._files.append(_McapFile(p, i, listed))
+            self._count_listed_shortfall()
         except BaseException:
             self.close()
             raise
+
+    def _count_listed_shortfall(self) -> None:
+        """A scanned file (no trusted summary) that gives fewer messages than metadata.yaml
+        says it holds (a file cut or damaged after the recording closed) has lost the rest."""
+        counts = {Path(f.path).name: f.message_count for f in self.metadata.files} \
+            if self.metadata is not None else {}
+        for f in self._files:
+            listed = counts.get(f.path.name, 0)
+            found = sum(ch.message_count for ch in f.channels.values())
+            if not f.indexed and f.lost is None and listed > found:
+                f.lost = BagError(f'{f.path}: {listed - found} message(s) lost: metadata.yaml '
+                                  f'counts {listed} in it, its records hold {found} that can be '
+                                  f'read')
 
     def close(self) -> None:
         """Close the storage files."""

@@ -8,7 +8,7 @@ import struct
 import pytest
 from mcap.reader import make_reader
 
-from orstereo_ros.bag.metadata import BagMetadata
+from orstereo_ros.bag.metadata import BagMetadata, FileInfo
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import BagWriter
 from orstereo_ros.errors import BagError
@@ -124,6 +124,27 @@ def test_a_listed_file_missing_is_damage_and_the_other_files_are_read(tmp_path,
             got.append(m.log_time_ns)
     assert str(info.value) == missing
     assert len(got) == 12 and sorted(set(got)) == frames
+
+
+def test_a_cut_file_of_a_split_bag_counts_its_loss_from_metadata(tmp_path, stereo_messages):
+    bag = tmp_path / 'flight'
+    names = _split_bag(bag, stereo_messages)
+    meta = BagMetadata.load(bag / 'metadata.yaml')
+    meta.files = [FileInfo(path=name, starting_time_ns=T0, duration_ns=0, message_count=6)
+                  for name in names]
+    (bag / 'metadata.yaml').write_text(meta.to_yaml())
+    cut = bag / 'flight_1.mcap'
+    with BagReader(cut) as whole:
+        offsets = sorted(c.chunk_start_offset for c in whole._files[0].summary.chunk_indexes)
+    assert len(offsets) == 1  # one chunk: the cut loses all 6 messages of frame 1
+    cut.write_bytes(cut.read_bytes()[:offsets[0] + 100])
+    lost = (f'{cut}: 6 message(s) lost: metadata.yaml counts 6 in it, its records hold 0 that '
+            f'can be read')
+    with BagReader(bag, on_error='skip') as reader:
+        assert reader.message_count == 12
+        assert lost in [str(e) for e in reader.damage]
+        assert len(list(reader.messages())) == 12
+        assert lost in [str(e) for e in reader.errors]
 
 
 def test_every_listed_file_missing_is_a_clear_error(tmp_path, stereo_messages):
