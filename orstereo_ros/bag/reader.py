@@ -333,16 +333,28 @@ class _McapFile:
 
     def _index_damage(self) -> BagError | None:
         """The damage when a summary (whose CRC passed or was not written) disagrees with
-        itself or the file: a chunk index outside the records, a channel its indexes or
+        itself or the file: a chunk index outside the records or that does not match the head
+        of its CHUNK record (one small read per chunk), a channel its indexes or
         statistics list that it does not define, or fewer chunk indexes than its STATISTICS
         count (a summary record lost unseen), else None."""
         summary = self.summary
         scanned = 'the records were scanned instead'
         for index in summary.chunk_indexes:
-            if index.chunk_start_offset + index.chunk_length > self.size:
-                what = (f'chunk index of a chunk at byte offset {index.chunk_start_offset} '
-                        f'({index.chunk_length} bytes) past the end of the file ({scanned})')
+            offset, length = index.chunk_start_offset, index.chunk_length
+            if offset + length > self.size:
+                what = (f'chunk index of a chunk at byte offset {offset} ({length} bytes) past '
+                        f'the end of the file ({scanned})')
                 return self._damaged(self.size, what)
+            self.stream.seek(offset)
+            head = self.stream.read(9 + 16)  # opcode, length, message start and end time
+            fields = struct.unpack('<BQQQ', head) if len(head) == 25 else (0, -1, -1, -1)
+            if fields[1:] != (length - 9, index.message_start_time, index.message_end_time) or (
+                    fields[0] != Opcode.CHUNK and self._chunk_at(offset) is None):
+                # (a chunk whose opcode alone is wrong is read)
+                what = (f'chunk index that does not match the CHUNK record at byte offset '
+                        f'{offset} (its length or times differ: chunks moved, or an index '
+                        f'written without a CRC is wrong; {scanned})')
+                return self._damaged(offset, what)
         listed = {cid for index in summary.chunk_indexes for cid in index.message_index_offsets}
         if summary.statistics is not None:
             listed |= set(summary.statistics.channel_message_counts)

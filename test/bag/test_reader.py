@@ -775,3 +775,27 @@ def test_a_standalone_file_resynchronises_at_a_definition_after_a_damaged_header
         assert str(reader.errors[0]).endswith(
             f'the scan goes on at the SCHEMA record at byte offset {schema} '
             f'({schema - 8} bytes skipped)')
+
+
+@pytest.mark.parametrize('fault', ['start-time', 'chunks-moved'])
+def test_a_chunk_index_that_does_not_match_its_chunk_is_not_trusted(tmp_path, fault):
+    path = tmp_path / 'moved.mcap'
+    chunks = _five_chunk_bag(path)
+    data = bytearray(path.read_bytes())
+    if fault == 'start-time':  # an index written without a CRC, its start time wrong
+        path = _plain_mcap(tmp_path / 'nocrc.mcap', chunk_size=10, enable_crcs=False)
+        data = bytearray(path.read_bytes())
+        index = [o for o, op in _records(data) if op == 0x08][1]
+        data[index + 9] ^= 0xFF  # message_start_time's low byte
+        expected = ['a', 'b', 'c', 'd']
+    else:  # chunks 1 and 2 (with their message indexes) change places; the summary's CRC holds
+        a, b, c = (chunks[i].chunk_start_offset for i in (1, 2, 3))
+        data[a:c] = data[b:c] + data[a:b]
+        expected = [(T0 + i * 1000, i) for i in range(5)]
+    path.write_bytes(bytes(data))
+    with BagReader(path, on_error='skip') as reader:
+        assert not reader._files[0].indexed
+        assert 'chunk index that does not match the CHUNK record at byte offset' in \
+            str(reader.damage[0])
+        got = _strings(reader) if fault == 'start-time' else _frames(reader)
+        assert got == expected and reader.errors == []
