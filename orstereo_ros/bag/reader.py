@@ -8,6 +8,7 @@ import os
 import re
 import struct
 import zlib
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +52,7 @@ OnError = Literal['raise', 'stop', 'skip']
 Decoder = Literal['auto', 'installed', 'schema']
 _SYNC_BLOCK = 1 << 20  # bytes read at a time when a scan resynchronises after a corrupt record
 _SYNC_RECORDS = 3  # a standalone MESSAGE is a sync point when it and the next 2 records fit
+_COPY_WINDOW = 1 << 16  # standalone MESSAGE records a scan compares each one with (copies)
 _ROS_NAME = re.compile(r'/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
 _SRV_EVENT = re.compile(r'^([a-zA-Z]\w*)/(srv|action)/([a-zA-Z]\w*)_Event$')
 
@@ -600,7 +602,8 @@ class _McapFile:
         offset = resume = len(MAGIC)  # resume: where a resync searches from
         resynced: tuple[int, tuple[list[Message], int]] | None = None  # a chunk _resync read
         chunked = lost_told = False
-        copies: dict[int, int] = {}  # hash of a CHUNK or MESSAGE record's body -> its offset
+        copies: dict[int, int] = {}  # hash of a CHUNK record's body -> its offset
+        recent: OrderedDict[int, int] = OrderedDict()  # the same for the last MESSAGE records
 
         def tell_lost() -> None:  # once per later scan, before the damage that ends it
             nonlocal lost_told
@@ -628,7 +631,10 @@ class _McapFile:
                         if msgs is None:
                             break  # the FOOTER and the closing magic
                         if opcode in (Opcode.CHUNK, Opcode.MESSAGE):
-                            copy = copies.setdefault(hash(body), offset)
+                            seen = copies if opcode == Opcode.CHUNK else recent
+                            copy = seen.setdefault(hash(body), offset)
+                            if len(recent) > _COPY_WINDOW:
+                                recent.popitem(last=False)
                             if copy != offset:
                                 corrupt(self._damaged(offset, f'{opcode_name(opcode)} record '
                                                       f'identical to the one at byte offset '
