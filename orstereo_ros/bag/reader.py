@@ -38,6 +38,7 @@ from orstereo_ros.bag.records import (
     framed_messages,
     opcode_name,
     parse_chunk,
+    parse_definition,
     salvage_definitions,
 )
 from orstereo_ros.bag.signals import signals_held
@@ -437,14 +438,18 @@ class _McapFile:
             raise self._damaged(offset, f'corrupt chunk ({type(err).__name__}: {err})') from err
         messages = []
         for record in records:
-            if isinstance(record, Schema):
-                self.schemas.setdefault(record.id, record)
-            elif isinstance(record, Channel):
-                if record.id not in self.channels:
-                    self._add_channel(record)
-            else:
+            if isinstance(record, Message):
                 messages.append(record)
+            else:
+                self._register(record)
         return messages
+
+    def _register(self, record: Schema | Channel) -> None:
+        """Add a SCHEMA or CHANNEL record whose id is not known yet (the first one wins)."""
+        if isinstance(record, Schema):
+            self.schemas.setdefault(record.id, record)
+        elif record.id not in self.channels:
+            self._add_channel(record)
 
     def _record_messages(self, opcode: int, body: bytes, offset: int) -> list[Message]:
         """Messages of a record outside chunks: a MESSAGE's, none for the others (a SCHEMA or
@@ -453,13 +458,8 @@ class _McapFile:
             stream = ExactStream(io.BytesIO(body))
             if opcode == Opcode.MESSAGE:
                 return [Message.read(stream, len(body))]
-            if opcode == Opcode.SCHEMA:
-                schema = Schema.read(stream)
-                self.schemas.setdefault(schema.id, schema)
-            elif opcode == Opcode.CHANNEL:
-                channel = Channel.read(stream)
-                if channel.id not in self.channels:
-                    self._add_channel(channel)
+            if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                self._register((Schema if opcode == Opcode.SCHEMA else Channel).read(stream))
         except Exception as err:  # noqa: BLE001  (struct/utf-8/short reads: a corrupt record)
             what = f'unreadable {opcode_name(opcode)} record ({type(err).__name__}: {err})'
             raise self._damaged(offset, what, _BodyDamage) from err
@@ -489,11 +489,13 @@ class _McapFile:
         out (its definition is the damaged part)."""
         added = []
         for record in salvage_definitions(body):
-            if isinstance(record, Schema):
-                self.schemas.setdefault(record.id, record)
-            elif record.id not in self.channels and _ROS_NAME.fullmatch(record.topic) and (
-                    self._listed_topics is None or record.topic in self._listed_topics):
-                self._add_channel(record)
+            if isinstance(record, Channel) and (
+                    record.id in self.channels or not _ROS_NAME.fullmatch(record.topic)
+                    or self._listed_topics is not None
+                    and record.topic not in self._listed_topics):
+                continue
+            self._register(record)
+            if isinstance(record, Channel):
                 added.append(record.topic)
         return added
 
@@ -532,12 +534,11 @@ class _McapFile:
         starts at offset, with records that fit after it (`_records_fit`)."""
         try:
             opcode, body, next_offset = self._read_record(offset)
-            stream = ExactStream(io.BytesIO(body))
-            (Schema if opcode == Opcode.SCHEMA else Channel).read(stream)
+            definition = parse_definition(opcode, body)
         except Exception:  # noqa: BLE001  (struct/utf-8 errors, a record that does not fit)
             return False
-        return stream.count == len(body) and self._records_fit(next_offset, _SYNC_RECORDS - 1,
-                                                               any_channel=True)
+        return definition is not None and self._records_fit(next_offset, _SYNC_RECORDS - 1,
+                                                            any_channel=True)
 
     def _resync(self, start: int, standalone: bool
                 ) -> tuple[int, str, tuple[list[Message], int] | None] | None:
@@ -602,8 +603,10 @@ class _McapFile:
         offset = resume = len(MAGIC)  # resume: where a resync searches from
         resynced: tuple[int, tuple[list[Message], int]] | None = None  # a chunk _resync read
         chunked = lost_told = False
-        copies: dict[int, int] = {}  # hash of a CHUNK record's body -> its offset
-        recent: OrderedDict[int, int] = OrderedDict()  # the same for the last MESSAGE records
+        # A copy has the same head: a CHUNK's times, sizes and CRC, a MESSAGE's channel,
+        # sequence and times, and the same length (no pass over the payloads).
+        copies: dict[bytes, int] = {}  # a CHUNK record's head -> its offset
+        recent: OrderedDict[bytes, int] = OrderedDict()  # the same for the last MESSAGE records
 
         def tell_lost() -> None:  # once per later scan, before the damage that ends it
             nonlocal lost_told
@@ -632,7 +635,8 @@ class _McapFile:
                             break  # the FOOTER and the closing magic
                         if opcode in (Opcode.CHUNK, Opcode.MESSAGE):
                             seen = copies if opcode == Opcode.CHUNK else recent
-                            copy = seen.setdefault(hash(body), offset)
+                            key = len(body).to_bytes(8, 'little') + body[:40]
+                            copy = seen.setdefault(key, offset)
                             if len(recent) > _COPY_WINDOW:
                                 recent.popitem(last=False)
                             if copy != offset:

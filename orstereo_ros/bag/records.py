@@ -42,6 +42,14 @@ def opcode_name(opcode: int) -> str:
         return f'opcode-{opcode:#x}'
 
 
+def parse_definition(opcode: int, body: bytes) -> Schema | Channel | None:
+    """The SCHEMA or CHANNEL record of this body when its fields fill it exactly, else None
+    (they fill less). Raises (struct, UTF-8, ValueError) when they do not parse."""
+    stream = ExactStream(io.BytesIO(body))
+    record = (Schema if opcode == Opcode.SCHEMA else Channel).read(stream)
+    return record if stream.count == len(body) else None
+
+
 def parse_chunk(body: bytes) -> list[Schema | Channel | Message]:
     """The records of a CHUNK record body, strictly: ValueError (or the decompressor's or CRC
     check's error) unless its records fill the uncompressed data exactly. A chunk without a
@@ -69,11 +77,11 @@ def parse_chunk(body: bytes) -> list[Schema | Channel | Message]:
                                    publish_time=publish_time,
                                    data=data[start + _MESSAGE_HEAD:end]))
         elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-            stream = ExactStream(io.BytesIO(data[start:end]))
-            records.append((Schema if opcode == Opcode.SCHEMA else Channel).read(stream))
-            if stream.count != length:
+            definition = parse_definition(opcode, data[start:end])
+            if definition is None:
                 raise ValueError(f'a {opcode_name(opcode)} record of {length} bytes at '
                                  f'{start - 9} does not match its fields')
+            records.append(definition)
         elif unchecked:
             raise ValueError(f'a {opcode_name(opcode)} record (the chunk has no CRC)')
         start = end
@@ -100,12 +108,11 @@ def salvage_definitions(body: bytes) -> list[Schema | Channel]:
         if end > len(data):
             break
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-            stream = ExactStream(io.BytesIO(data[start + 9:end]))
             try:
-                record = (Schema if opcode == Opcode.SCHEMA else Channel).read(stream)
+                record = parse_definition(opcode, data[start + 9:end])
             except Exception:  # noqa: BLE001  (struct/utf-8 errors: damage starts here)
                 break
-            if stream.count != length:
+            if record is None:
                 break
             records.append(record)
         elif opcode != Opcode.MESSAGE:
