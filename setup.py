@@ -26,7 +26,7 @@ data_files = [
 # Executables: each is a console script (lib/orstereo_ros/<name>, found by `ros2 run`) and
 # also runs as `python -m orstereo_ros.<name>`.
 executables = ['stereo_node', 'stereo_lifecycle_node', 'replay', 'record', 'process_bag',
-               'make_sample_bag', 'evaluate', 'train', 'benchmark', 'export']
+               'make_sample_bag', 'evaluate', 'train', 'adapt', 'benchmark', 'export']
 
 setup(
     name=package_name,

@@ -13,9 +13,13 @@ training.datasets). Per scene and backend: EPE and bad-1/2/3 (%) on non-occluded
 ('_noc'; all GT pixels where the format has no occlusion GT) and on all GT pixels ('_all'),
 occlusion IoU where GT occlusion exists, the fraction of phase-2 tiles refined
 ('tiles_refined', from StereoResult.phase2_tiles; none without phase 2), seconds per frame,
-and peak memory. Memory: on CUDA, torch.cuda.max_memory_allocated during the call (MB); on
-CPU, the peak resident set size sampled every 2 ms during the call minus the RSS just before
-it (MB; memory the allocator kept from an earlier, larger call is not counted again, so small
+and peak memory. When a run has both orstereo and orstereo_phase1, the orstereo rows also
+get the do-no-harm measure of phase 2 ('harm', px; the table's last two columns): the mean
+of (two-phase error - phase-1-only error) over the pixels of the '_noc' mask where phase 1's
+error is at most HARM_THRESHOLD (1 px), and their count ('harm_pixels'; in the mean row, the
+total). Memory: on CUDA, torch.cuda.max_memory_allocated during the call (MB); on CPU, the
+peak resident set size sampled every 2 ms during the call minus the RSS just before it (MB;
+memory the allocator kept from an earlier, larger call is not counted again, so small
 scenes after big ones can read ~0), plus the absolute peak RSS of the process
 ('peak_rss_mb'). tracemalloc misses torch/cv2 allocations, and ru_maxrss is a lifetime
 high-water mark that cannot go down.
@@ -54,6 +58,9 @@ from orstereo_ros.visualize import colorize_disparity, error_map, occlusion_imag
 METRIC_KEYS = ('epe_noc', 'bad1_noc', 'bad2_noc', 'bad3_noc', 'epe_all', 'bad1_all', 'bad2_all',
                'bad3_all', 'occ_iou', 'seconds', 'peak_memory_mb', 'peak_rss_mb',
                'tiles_refined')
+# The do-no-harm measure: (two-phase backend, the same engine's phase 1 alone), threshold (px).
+HARM_PAIR = ('orstereo', 'orstereo_phase1')
+HARM_THRESHOLD = 1.0
 # The engine settings with a flag of their own (max_disparity is each scene's GT range).
 FLAG_SETTINGS = tuple(s for s in ENGINE_SETTINGS if s.name != 'max_disparity')
 
@@ -130,6 +137,26 @@ def evaluate_one(backend: StereoBackend, sample: StereoSample, cuda: bool = Fals
     return metrics, result
 
 
+def harm(two_phase: np.ndarray, phase1: np.ndarray, sample: StereoSample,
+         threshold: float = HARM_THRESHOLD) -> tuple[float, int]:
+    """What phase 2 does to the pixels phase 1 already has right: the mean of
+    |two_phase - GT| - |phase1 - GT| (px) over the GT pixels of the '_noc' mask (the
+    non-occluded valid ones, all valid ones without occlusion GT) where phase 1's error is at
+    most `threshold`, and their count; (NaN, 0) when there is none (or no GT)."""
+    if sample.disparity is None:
+        return float('nan'), 0
+    mask = sample.valid if sample.nonocc is None else sample.valid & sample.nonocc
+    gt = sample.disparity.astype(np.float64)
+    p1, p2 = phase1.astype(np.float64), two_phase.astype(np.float64)
+    mask = mask & np.isfinite(gt) & np.isfinite(p1) & np.isfinite(p2)
+    e1 = np.abs(np.where(mask, p1 - gt, 0.0))
+    good = mask & (e1 <= threshold)
+    count = int(np.count_nonzero(good))
+    if not count:
+        return float('nan'), 0
+    return float((np.abs(p2 - gt)[good] - e1[good]).mean()), count
+
+
 def _mean(rows: Sequence[dict[str, float]]) -> dict[str, float]:
     out = {}
     for k in METRIC_KEYS:
@@ -142,19 +169,31 @@ def _fmt(v: float, digits: int = 2) -> str:
     return '-' if v is None or not math.isfinite(v) else f'{v:.{digits}f}'
 
 
+def _harm_mean(rows: Sequence[dict[str, float]]) -> dict[str, float]:
+    """The mean of the scenes' harm and the total of their harm pixels."""
+    vals = np.array([r['harm'] for r in rows if 'harm' in r], np.float64)
+    return {'harm': float(np.nanmean(vals)) if np.isfinite(vals).any() else float('nan'),
+            'harm_pixels': int(sum(r.get('harm_pixels', 0) for r in rows))}
+
+
 def markdown_table(report: dict[str, Any]) -> str:
-    """The report as a Markdown table: one row per scene and backend, then the means."""
+    """The report as a Markdown table: one row per scene and backend, then the means (with
+    'harm' and 'harm px' columns when the report has the do-no-harm measure)."""
+    with_harm = 'harm' in report
     head = ('| scene | backend | EPE noc | bad-2 noc | EPE all | bad-2 all | occ IoU | '
-            'tiles refined | s | peak MB |')
-    lines = [head, '|' + '---|' * 10]
+            'tiles refined | s | peak MB |' + (' harm | harm px |' if with_harm else ''))
+    lines = [head, '|' + '---|' * (12 if with_harm else 10)]
     for name, entry in report['backends'].items():
         rows = list(entry['scenes'].items()) + [('**mean**', entry['mean'])]
         for scene, m in rows:
-            lines.append(
-                f"| {scene} | {name} | {_fmt(m['epe_noc'])} | {_fmt(m['bad2_noc'])} | "
-                f"{_fmt(m['epe_all'])} | {_fmt(m['bad2_all'])} | {_fmt(m['occ_iou'], 3)} | "
-                f"{_fmt(m['tiles_refined'])} | {_fmt(m['seconds'], 3)} | "
-                f"{_fmt(m['peak_memory_mb'], 0)} |")
+            line = (f"| {scene} | {name} | {_fmt(m['epe_noc'])} | {_fmt(m['bad2_noc'])} | "
+                    f"{_fmt(m['epe_all'])} | {_fmt(m['bad2_all'])} | {_fmt(m['occ_iou'], 3)} | "
+                    f"{_fmt(m['tiles_refined'])} | {_fmt(m['seconds'], 3)} | "
+                    f"{_fmt(m['peak_memory_mb'], 0)} |")
+            if with_harm:
+                pixels = f"{m['harm_pixels']}" if 'harm_pixels' in m else '-'
+                line += f" {_fmt(m.get('harm', float('nan')), 4)} | {pixels} |"
+            lines.append(line)
     return '\n'.join(lines)
 
 
@@ -198,6 +237,10 @@ def run(paths: Sequence[str | Path], backends: Sequence[str], scale: float = 1.0
     report: dict[str, Any] = {
         'scale': scale, 'options': {k: str(v) for k, v in options.items()},
         'scenes': [], 'backends': {b: {'scenes': {}, 'mean': {}} for b in backends}}
+    with_harm = all(b in backends for b in HARM_PAIR)
+    if with_harm:
+        report['harm'] = {'backend': HARM_PAIR[0], 'reference': HARM_PAIR[1],
+                          'threshold_px': HARM_THRESHOLD}
     bar = tqdm(total=len(scenes) * len(backends), desc='evaluate', disable=not progress,
                file=sys.stderr)
     for path in scenes:
@@ -210,12 +253,14 @@ def run(paths: Sequence[str | Path], backends: Sequence[str], scale: float = 1.0
         if out_dir is not None and sample.disparity is not None:
             write_png(out_dir / f'{_slug(sample.name)}_gt.png',
                       colorize_disparity(sample.disparity, 0.0, vmax))
+        disparities: dict[str, np.ndarray] = {}
         for name in backends:
             bar.set_postfix_str(f'{sample.name} {name}')
             backend = pool.get(name, ndisp)
             cuda = str(backend.device).startswith('cuda')
             metrics, result = evaluate_one(backend, sample, cuda)
             report['backends'][name]['scenes'][sample.name] = metrics
+            disparities[name] = result.disparity
             if out_dir is not None:
                 stem = out_dir / name / _slug(sample.name)
                 write_png(f'{stem}_disparity.png', colorize_disparity(result.disparity, 0.0, vmax))
@@ -225,9 +270,16 @@ def run(paths: Sequence[str | Path], backends: Sequence[str], scale: float = 1.0
                     write_png(f'{stem}_error.png',
                               error_map(result.disparity, sample.disparity, sample.valid))
             bar.update(1)
+        if with_harm:
+            value, count = harm(disparities[HARM_PAIR[0]], disparities[HARM_PAIR[1]], sample)
+            report['backends'][HARM_PAIR[0]]['scenes'][sample.name].update(
+                harm=value, harm_pixels=count)
     bar.close()
     for entry in report['backends'].values():
         entry['mean'] = _mean(list(entry['scenes'].values()))
+    if with_harm:
+        entry = report['backends'][HARM_PAIR[0]]
+        entry['mean'].update(_harm_mean(list(entry['scenes'].values())))
     return report
 
 

@@ -152,7 +152,7 @@ def _base_topic(image_topic: str) -> str:
     return image_topic
 
 
-def _info_topic(image_topic: str) -> str:
+def info_topic(image_topic: str) -> str:
     """Sibling camera_info of an image topic (image_transport's getCameraInfoTopic)."""
     return _base_topic(image_topic).rsplit('/', 1)[0] + '/camera_info'
 
@@ -215,10 +215,10 @@ def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None =
         if guess not in topics:
             raise BagError(f'no right image topic {guess!r} in {source}; name it --right-image')
         right_image = guess
-    if left_info is None and _info_topic(left_image) in topics:
-        left_info = _info_topic(left_image)
-    if right_info is None and _info_topic(right_image) in topics:
-        right_info = _info_topic(right_image)
+    if left_info is None and info_topic(left_image) in topics:
+        left_info = info_topic(left_image)
+    if right_info is None and info_topic(right_image) in topics:
+        right_info = info_topic(right_image)
     for what, name in (('left camera_info', left_info), ('right camera_info', right_info)):
         if name is None:
             msg = (f'no {what} topic in {source} (looked for a camera_info sibling of the '

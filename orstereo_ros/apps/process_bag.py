@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _is_bag(path: Path) -> bool:
+def is_bag(path: Path) -> bool:
     """One bag: a .mcap file, or a folder with metadata.yaml or rosbag2-named split files."""
     if is_temporary(path):
         return False
@@ -154,10 +154,10 @@ def expand_inputs(inputs: list[str]) -> tuple[list[Path], list[Path]]:
     skipped: list[Path] = []
     for name in inputs:
         path = Path(name)
-        if _is_bag(path):
+        if is_bag(path):
             found.append(path)
         elif path.is_dir():
-            inner = sorted(p for p in path.iterdir() if _is_bag(p))
+            inner = sorted(p for p in path.iterdir() if is_bag(p))
             if not inner:
                 raise OrstereoError(f'{path} is neither a bag nor a folder of bags')
             for bag in inner:

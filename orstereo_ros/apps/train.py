@@ -129,6 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--real-pairs', nargs='+', default=list(d.real_pairs), metavar='SCENE',
                    help='those pairs (default: the permissively licensed GT-free pairs of '
                         '../shared/data); a scene with GT is refused')
+    p.add_argument('--self-supervised-fraction', type=float,
+                   default=d.self_supervised_fraction,
+                   help='share of the real steps that are self-supervised (reconstruction, '
+                        'smoothness, left-right consistency, proxy labels as one more term; '
+                        'training.self_supervised)')
     p.add_argument('--self-start-fraction', type=float, default=d.self_start_fraction,
                    help="refine steps whose start is the model's own phase 1 on the pair at "
                         'half size, upsampled: phase 2 in miniature')
@@ -164,6 +169,7 @@ def run_cli(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
                           threads=a.threads, workers=a.workers, device=a.device, amp=not a.no_amp,
                           channels_last=not a.no_channels_last, cache_dir=a.cache,
                           real_fraction=a.real_fraction, real_pairs=tuple(a.real_pairs),
+                          self_supervised_fraction=a.self_supervised_fraction,
                           self_start_fraction=a.self_start_fraction,
                           soft_fraction=a.soft_fraction, zoom_fraction=a.zoom_fraction,
                           seed=a.seed)

@@ -3,7 +3,9 @@
 Phase 1 runs the full network on the pair resized to `phase1_width` (inputs no wider stop
 here). Phase 2 upsamples D (x W/W1) and O to full size, warps the full-size right image by D,
 tiles left / warped right / D / O into `patch_size` patches with `patch_overlap`, runs FE +
-RRU + NLR per patch in batches of `patch_batch`, and blends the overlaps.
+RRU + NLR per patch in batches of `patch_batch`, and blends the overlaps. With `phase2_guard`
+photometric (engine.guard), the refined disparity and last update are kept per pixel only
+where they reconstruct the left image better than the upsampled phase 1 does.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import torch.nn.functional as F
 
 from orstereo_ros.engine.adaptive import confidence_map, select_tiles, tile_scores
 from orstereo_ros.engine.config import EngineConfig
+from orstereo_ros.engine.guard import blend, guard_weight
 from orstereo_ros.engine.result import Retry, StereoResult, check_pair, to_rgb_float
 from orstereo_ros.engine.runners import DTYPES, NetworkRunner, build_runner
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
@@ -190,7 +193,7 @@ class StereoEngine:
             timings['upsample'] = time.perf_counter() - t
             return d_up, o_up, u_up, timings, None
         disp, occ, update, tiles = self._refine_tiled(left, right, d_up, o_up, u_up,
-                                                      cfg.phase2_iterations)
+                                                      cfg.phase2_iterations, timings)
         self._sync()
         timings['phase2'] = time.perf_counter() - t
         return disp, occ, update, timings, tiles
@@ -255,14 +258,17 @@ class StereoEngine:
         return tuple(padder.unpad(x) for x in outs)
 
     def _refine_tiled(self, left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
-                      o_init: torch.Tensor, u_init: torch.Tensor, iters: int
+                      o_init: torch.Tensor, u_init: torch.Tensor, iters: int,
+                      timings: dict[str, float] | None = None
                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[int, int]]:
-        """Phase 2: warp right by d_init, then per-patch RRU + NLR from zero residual, blended.
+        """Phase 2: warp right by d_init, then per-patch RRU + NLR from zero residual, blended,
+        then the phase2_guard (engine.guard) between the result and d_init / u_init.
 
         With phase2_tiles 'adaptive' only the phase2_fraction of tiles that engine.adaptive
         picks are refined; the others are d_init / o_init / u_init (the upsampled phase 1),
         blended with the same tile weights. Returns disparity, occlusion probability, the last
-        RRU update (full-res px), and (tiles refined, tiles)."""
+        RRU update (full-res px), and (tiles refined, tiles); timings['phase2_guard'] gets
+        the guard's seconds (part of phase 2's)."""
         cfg = self.config
         h, w = left.shape[-2:]
         warped, in_view = warp_by_disparity(right, d_init)
@@ -276,21 +282,35 @@ class StereoEngine:
         if not chosen:
             return d_init, o_init, u_init, (0, n)
         if h <= cfg.patch_size and w <= cfg.patch_size:
-            return (*self._refine_whole(left, warped, d_init, o_init, iters), (1, 1))
-        blend_d = plan.blender(1, self.device)
-        blend_o = plan.blender(1, self.device)
-        blend_u = plan.blender(1, self.device)
-        for start in range(0, len(chosen), cfg.patch_batch):
-            idx = chosen[start:start + cfg.patch_batch]
-            d, o, u = self.runner.refine(plan.split(left, idx), plan.split(warped, idx),
-                                         plan.split(d_init, idx), plan.split(o_init, idx), iters)
-            blend_d.add(d, idx)
-            blend_o.add(o, idx)
-            blend_u.add(u, idx)
-        if len(chosen) == n:
-            return blend_d.result(), blend_o.result(), blend_u.result(), (n, n)
-        return (blend_d.result(fill=d_init), blend_o.result(fill=o_init),
-                blend_u.result(fill=u_init), (len(chosen), n))
+            d, o, u = self._refine_whole(left, warped, d_init, o_init, iters)
+            tiles = (1, 1)
+        else:
+            blend_d = plan.blender(1, self.device)
+            blend_o = plan.blender(1, self.device)
+            blend_u = plan.blender(1, self.device)
+            for start in range(0, len(chosen), cfg.patch_batch):
+                idx = chosen[start:start + cfg.patch_batch]
+                d, o, u = self.runner.refine(plan.split(left, idx), plan.split(warped, idx),
+                                             plan.split(d_init, idx), plan.split(o_init, idx),
+                                             iters)
+                blend_d.add(d, idx)
+                blend_o.add(o, idx)
+                blend_u.add(u, idx)
+            fill = len(chosen) < n
+            d = blend_d.result(fill=d_init if fill else None)
+            o = blend_o.result(fill=o_init if fill else None)
+            u = blend_u.result(fill=u_init if fill else None)
+            tiles = (len(chosen), n)
+        if cfg.phase2_guard == 'photometric':
+            self._sync()
+            t = time.perf_counter()
+            weight = guard_weight(left, right, d_init, d, cfg.phase2_guard_margin,
+                                  warped_init=warped, in_view_init=in_view)
+            d, u = blend(weight, d_init, d), blend(weight, u_init, u)
+            self._sync()
+            if timings is not None:
+                timings['phase2_guard'] = time.perf_counter() - t
+        return d, o, u, tiles
 
 
 def upsample_phase1(disp: torch.Tensor, occ: torch.Tensor, update: torch.Tensor,

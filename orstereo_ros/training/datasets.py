@@ -144,7 +144,7 @@ def _derived_nonocc(disp_left: np.ndarray, right_file: Path, scale: float) -> np
 
 
 def _load_middlebury2014(path: Path) -> StereoSample:
-    left, right = read_rgb(path / 'im0.png'), read_rgb(path / 'im1.png')
+    left, right = _read_pair(path, 'middlebury2014')
     disp = nonocc = None
     if (path / 'disp0GT.pfm').is_file():
         disp = read_pfm(path / 'disp0GT.pfm')
@@ -162,12 +162,12 @@ def _load_middlebury2014(path: Path) -> StereoSample:
 
 
 def _load_pair(path: Path) -> StereoSample:
-    left, right = read_rgb(path / 'left.png'), read_rgb(path / 'right.png')
-    return _sample(path, 'pair', left, right, None, None, _name(path, 1))
+    left, right = _read_pair(path, 'pair')
+    return _sample(path, 'pair', left, right, None, None, _scene_name(path, 'pair'))
 
 
 def _load_middlebury2005(path: Path) -> StereoSample:
-    left, right = read_rgb(path / 'view1.png'), read_rgb(path / 'view5.png')
+    left, right = _read_pair(path, 'middlebury2005')
     scale = float(max(1, round(1370.0 / left.shape[1])))
     disp = nonocc = None
     if (path / 'disp1.png').is_file():
@@ -177,7 +177,7 @@ def _load_middlebury2005(path: Path) -> StereoSample:
 
 
 def _load_middlebury2003(path: Path) -> StereoSample:
-    left, right = read_rgb(path / 'im2.png'), read_rgb(path / 'im6.png')
+    left, right = _read_pair(path, 'middlebury2003')
     scale = float(max(1, round(1800.0 / left.shape[1])))
     disp = nonocc = None
     if (path / 'disp2.png').is_file():
@@ -191,14 +191,14 @@ def _load_middlebury2003(path: Path) -> StereoSample:
 
 def _load_kitti(path: Path) -> StereoSample:
     root, frame = path.parent.parent, path.name
-    left, right = read_rgb(path), read_rgb(root / 'image_3' / frame)
+    left, right = _read_pair(path, 'kitti2015')
     disp = nonocc = None
     if (root / 'disp_occ_0' / frame).is_file():
         disp = _scaled_png(root / 'disp_occ_0' / frame, 256.0)
         if (root / 'disp_noc_0' / frame).is_file():
             nonocc = np.isfinite(_scaled_png(root / 'disp_noc_0' / frame, 256.0))
     return _sample(path, 'kitti2015', left, right, disp, nonocc,
-                   f'{root.name}/{Path(frame).stem}')
+                   _scene_name(path, 'kitti2015'))
 
 
 def _sceneflow_disparity(path: Path) -> Path:
@@ -209,27 +209,25 @@ def _sceneflow_disparity(path: Path) -> Path:
 
 
 def _load_sceneflow(path: Path) -> StereoSample:
-    right_path = path.parent.parent / 'right' / path.name
-    left, right = read_rgb(path), read_rgb(right_path)
+    left, right = _read_pair(path, 'sceneflow')
     disp_file = _sceneflow_disparity(path)
     disp = np.abs(read_pfm(disp_file)) if disp_file.is_file() else None
     if disp is not None and disp.ndim == 3:
         disp = disp[:, :, 0]
-    return _sample(path, 'sceneflow', left, right, disp, None, _name(path, 4))
+    return _sample(path, 'sceneflow', left, right, disp, None, _scene_name(path, 'sceneflow'))
 
 
 def _load_tartanair(path: Path) -> StereoSample:
     stem = path.name[:-len('_left.png')]
     seq = path.parent.parent
-    left = read_rgb(path)
-    right = read_rgb(seq / 'image_right' / f'{stem}_right.png')
+    left, right = _read_pair(path, 'tartanair')
     depth_file = seq / 'depth_left' / f'{stem}_left_depth.npy'
     disp = None
     if depth_file.is_file():
         depth = np.load(depth_file).astype(np.float32)
         with np.errstate(divide='ignore'):
             disp = np.where(depth > 0, 80.0 / depth, np.nan).astype(np.float32)
-    return _sample(path, 'tartanair', left, right, disp, None, _name(path, 4))
+    return _sample(path, 'tartanair', left, right, disp, None, _scene_name(path, 'tartanair'))
 
 
 def _orstereo4k_files(path: Path) -> dict[str, Path] | None:
@@ -255,8 +253,58 @@ def _load_orstereo4k(path: Path) -> StereoSample:
         raise InputError(f'not an ORStereo 4K scene folder: {path}')
     disp = decode_lu1(files['disp'])
     nonocc = _read_gray(files['occ']) == 255 if 'occ' in files else None
-    return _sample(path, 'orstereo4k', read_rgb(files['left']), read_rgb(files['right']),
-                   disp, nonocc, _name(path))
+    left, right = _read_pair(path, 'orstereo4k')
+    return _sample(path, 'orstereo4k', left, right, disp, nonocc, _name(path))
+
+
+def _orstereo4k_images(path: Path) -> tuple[Path, Path]:
+    files = _orstereo4k_files(path)
+    if files is None:
+        raise InputError(f'not an ORStereo 4K scene folder: {path}')
+    return files['left'], files['right']
+
+
+# Each format's left and right image files, from its scene path.
+IMAGE_FILES: dict[str, Callable[[Path], tuple[Path, Path]]] = {
+    'middlebury2014': lambda p: (p / 'im0.png', p / 'im1.png'),
+    'middlebury2005': lambda p: (p / 'view1.png', p / 'view5.png'),
+    'middlebury2003': lambda p: (p / 'im2.png', p / 'im6.png'),
+    'kitti2015': lambda p: (p, p.parent.parent / 'image_3' / p.name),
+    'sceneflow': lambda p: (p, p.parent.parent / 'right' / p.name),
+    'tartanair': lambda p: (p, p.parent.parent / 'image_right'
+                            / (p.name[:-len('_left.png')] + '_right.png')),
+    'orstereo4k': _orstereo4k_images,
+    'pair': lambda p: (p / 'left.png', p / 'right.png'),
+}
+
+
+def _read_pair(path: Path, fmt: str) -> tuple[np.ndarray, np.ndarray]:
+    left_file, right_file = IMAGE_FILES[fmt](path)
+    return read_rgb(left_file), read_rgb(right_file)
+
+
+def _scene_name(path: Path, fmt: str) -> str:
+    """The short name of a scene: its last two path parts (one for a plain pair, four for
+    the frame files of Scene Flow and TartanAir; KITTI: root/frame)."""
+    if fmt == 'kitti2015':
+        return f'{path.parent.parent.name}/{path.stem}'
+    return _name(path, {'pair': 1, 'sceneflow': 4, 'tartanair': 4}.get(fmt, 2))
+
+
+def scene_images(path: str | Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """(left, right, name) of a scene, its images only: no ground-truth file is opened
+    (test-time adaptation must never read it). Images (H, W, 3) uint8 RGB of one size.
+
+    Raises:
+        InputError: not a recognised scene, an unreadable image, or sizes that differ.
+    """
+    path = Path(path)
+    fmt = sniff_format(path)
+    if fmt is None:
+        raise InputError(f'not a recognised stereo scene (no known file layout): {path}')
+    left, right = _read_pair(path, fmt)
+    _check_sizes(path, left, right, None)
+    return left, right, _scene_name(path, fmt)
 
 
 def sniff_format(path: Path) -> str | None:

@@ -47,9 +47,10 @@ from orstereo_ros.training.data import SampleConfig, SyntheticStream, validation
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
 from orstereo_ros.training.real_pairs import RealPairStream, build_pool, default_real_pairs
 from orstereo_ros.training.sample_cache import CachedStream
+from orstereo_ros.training.self_supervised import SelfSupervisedWeights, self_supervised_objective
 
 LOG_FIELDS = ('step', 'time', 'mode', 'lr', 'total', 'd4', 'o', 'd1', 'o1', 'd', 'gate', 'epe',
-              'grad_norm')
+              'grad_norm', 'photo', 'smooth', 'lr-check', 'anchor', 'proxy', 'photo-mask')
 VAL_FIELDS = ('val-full-epe', 'val-refine-epe', 'val-init-epe')
 SELF_START_FACTOR = 2  # a self-started refine step refines phase 1 of the pair at 1/2 size
 SOFT_FACTORS = (1.5, 4.0)  # a softened pair is downsized by a factor drawn in this range
@@ -90,13 +91,18 @@ class TrainConfig:
     cache_dir: str = ''  # read pre-rendered samples from here (training.cache), no workers
     real_fraction: float = 0.0  # share of steps on real pairs with SGBM proxy labels
     real_pairs: tuple[str, ...] = ()  # their scene paths (empty: real_pairs.default_real_pairs)
+    # share of the real steps that are self-supervised (training.self_supervised: reconstruction,
+    # smoothness, left-right consistency, the proxy labels as one more term); the rest are
+    # proxy-label steps only
+    self_supervised_fraction: float = 0.0
     self_start_fraction: float = 0.0  # refine steps started from the model's own half-size phase 1
     soft_fraction: float = 0.0  # refine steps on a softened pair (downsized, upsampled back)
     zoom_fraction: float = 0.0  # refine steps on a zoomed pair (a crop upsampled, disparity too)
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ('real_fraction', 'self_start_fraction', 'soft_fraction', 'zoom_fraction'):
+        for name in ('real_fraction', 'self_start_fraction', 'soft_fraction', 'zoom_fraction',
+                     'self_supervised_fraction'):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f'{name} must be in [0, 1], got {getattr(self, name)}')
         side = SELF_START_FACTOR * SIZE_MULTIPLE
@@ -170,6 +176,24 @@ def zoomed(batch: dict[str, torch.Tensor], factor: float, rng: np.random.Generat
     for key in ('valid', 'occluded'):
         out[key] = crop(up(batch[key], nearest=True)).to(batch[key].dtype)
     return out
+
+
+def extend_log_columns(path: Path, fields: tuple[str, ...]) -> None:
+    """Rewrite the CSV log at `path` with the columns of `fields` it lacks added at the end
+    (empty in its rows), so that new loss terms are logged; a log that has them all stays."""
+    with path.open(newline='') as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    missing = [name for name in fields if name not in rows[0]]
+    if not missing:
+        return
+    tmp = path.with_suffix('.tmp')
+    with tmp.open('w', newline='') as f:
+        writer = csv.writer(f)
+        writer.writerow(rows[0] + missing)
+        writer.writerows(row + [''] * len(missing) for row in rows[1:])
+    tmp.replace(path)
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -270,6 +294,7 @@ class Trainer:
                                         keep_threshold=cfg.keep_threshold,
                                         keep_from=cfg.keep_from)
         self.real_loss_weights = self.loss_weights.without_occlusion()
+        self.self_supervised_weights = SelfSupervisedWeights()
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if self.state_path.is_file() and self.step:
             try:
@@ -332,7 +357,8 @@ class Trainer:
         log_path = self.run_dir / 'log.csv'
         new_log = not log_path.is_file()
         fields = LOG_FIELDS + VAL_FIELDS
-        if not new_log:  # append in the columns the log already has (older logs have fewer)
+        if not new_log:  # append in the log's columns, adding the ones it lacks at the end
+            extend_log_columns(log_path, fields)
             with log_path.open(newline='') as f:
                 fields = tuple(next(csv.reader(f), fields))
         log_file = log_path.open('a', newline='')
@@ -375,15 +401,26 @@ class Trainer:
                     batch = batch_to(zoomed(batch, float(self.rng.uniform(*ZOOM_FACTORS)),
                                             self.rng), self.device, cfg.channels_last)
                     mode = f'{mode}-zoom'
+                # Drawn only when on, as above.
+                self_supervised = real and cfg.self_supervised_fraction > 0 \
+                    and self.rng.random() < cfg.self_supervised_fraction
                 lr = lr_at(self.step, cfg)
                 for g in self.opt.param_groups:
                     g['lr'] = lr
                 with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=amp):
-                    out = forward_mode(self.model, batch, mode, cfg.iters)
-                loss, terms = orstereo_loss(out, batch['disp'], batch['valid'],
-                                            batch['occluded'], self.real_loss_weights if real
-                                            else self.loss_weights,
-                                            d_start=None if mode == 'full' else batch['d_init'])
+                    if self_supervised:
+                        loss, terms = self_supervised_objective(
+                            self.model, batch, mode, cfg.iters, self.self_supervised_weights,
+                            self.real_loss_weights)
+                        mode = f'{mode}-self-supervised'
+                    else:
+                        out = forward_mode(self.model, batch, mode, cfg.iters)
+                if not self_supervised:
+                    loss, terms = orstereo_loss(out, batch['disp'], batch['valid'],
+                                                batch['occluded'], self.real_loss_weights
+                                                if real else self.loss_weights,
+                                                d_start=None if mode == 'full'
+                                                else batch['d_init'])
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 gn = torch.nn.utils.clip_grad_norm_(self.params, 1.0)

@@ -1,0 +1,75 @@
+"""training.adaptation: held-back frames and bands, crops that never enter the band, the
+guard's verdicts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orstereo_ros.training.adaptation import (
+    HOLD_OUT_BAND,
+    AdaptConfig,
+    AdaptMix,
+    View,
+    evaluate_guard,
+    split_frames,
+    trainable_rows,
+)
+from orstereo_ros.errors import ConfigError, InputError
+
+
+def frames(count: int, h: int = 100, w: int = 64):
+    return [(f'f{i}', np.full((h, w, 3), i, np.uint8), np.full((h, w, 3), i, np.uint8))
+            for i in range(count)]
+
+
+def test_many_frames_hold_back_every_sixth_whole_frame():
+    train, held, band = split_frames(frames(13))
+    assert not band
+    assert [n for n, _, _ in held] == ['f3', 'f9']
+    assert [n for n, _, _ in train] == [f'f{i}' for i in range(13) if i not in (3, 9)]
+
+
+def test_few_frames_hold_back_the_bottom_band_of_each():
+    train, held, band = split_frames(frames(3))
+    assert band and len(train) == 3
+    top = trainable_rows(100, True)
+    assert top == int(100 * (1 - HOLD_OUT_BAND)) == 80
+    assert [n for n, _, _ in held] == [f'f{i} (rows 80-100)' for i in range(3)]
+    assert all(left.shape == (20, 64, 3) for _, left, _ in held)
+    with pytest.raises(InputError, match='no stereo frames'):
+        split_frames([])
+
+
+def test_crops_never_reach_the_held_back_rows():
+    h, w = 100, 96
+    left = np.zeros((h, w, 3), np.uint8)
+    left[80:] = 255  # the held-back band
+    zeros = np.zeros((h, w), np.float32)
+    view = View(left, left, left, zeros, zeros, zeros, zeros > 0, trainable_rows(h, True))
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        crop = view.crop(rng, 64, 64)
+        assert tuple(crop['left'].shape) == (3, 64, 64)
+        assert float(crop['left'].max()) == 0.0
+    crop = view.crop(rng, 256, 320)  # clamped to the view, in multiples of 32
+    assert tuple(crop['left'].shape) == (3, 64, 96)
+
+
+def test_guard_names_every_score_that_got_worse_beyond_the_tolerance():
+    start = {'a': 1.0, 'b': 2.0, 'c': 0.5}
+    result = {'a': 1.019, 'b': 2.1, 'c': float('nan')}
+    assert evaluate_guard(start, result, 0.02) == ['b 2.0000 -> 2.1000 (+5.0 %)',
+                                                   'c 0.5000 -> nan (+nan %)']
+    assert evaluate_guard(start, {'a': 0.5, 'b': 2.04, 'c': 0.1}, 0.02) == []
+
+
+def test_config_is_checked():
+    with pytest.raises(ConfigError, match='multiple of 32'):
+        AdaptConfig(crop_height=100)
+    with pytest.raises(ConfigError, match='time budget'):
+        AdaptConfig(minutes=0, max_steps=0)
+    with pytest.raises(ConfigError, match='step mix'):
+        AdaptConfig(mix=AdaptMix(0, 0, 0, 0))
+    names, p = AdaptMix(1, 1, 1, 1).kinds()
+    assert names == ('phase1', 'refine', 'phase2', 'rendered') and p.tolist() == [0.25] * 4
