@@ -121,9 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help='rendered validation pairs the guard scores')
     p.add_argument('--rendered-pool', type=int, default=d.rendered_pool,
                    help='rendered training pairs (exact ground truth) mixed in')
+    p.add_argument('--score-minutes', type=float, default=d.score_minutes,
+                   help='the guard scores the weights this often (0: at the end only)')
     p.add_argument('--tolerance', type=float, default=d.tolerance,
                    help='the guard: the most a score may worsen (relative)')
     p.add_argument('--threads', type=int, default=d.threads)
+    p.add_argument('--device', default=d.device, help='torch device: auto, cpu, cuda, cuda:N')
     p.add_argument('--seed', type=int, default=d.seed)
     return p
 
@@ -143,8 +146,9 @@ def run_cli(args: argparse.Namespace) -> int:
                           phase2_factor=args.phase2_factor, max_disparity=args.max_disparity,
                           mix=AdaptMix(*args.mix), tolerance=args.tolerance,
                           validation_pairs=args.validation_pairs,
+                          score_minutes=args.score_minutes,
                           rendered_pool=args.rendered_pool,
-                          threads=args.threads, seed=args.seed)
+                          threads=args.threads, device=args.device, seed=args.seed)
         EngineConfig(phase1_width=args.phase1_width, max_disparity=args.max_disparity)
         bags, scenes = collect_inputs(args.inputs)
         frames = load_frames(bags, scenes, args.frames_per_bag, args.max_frames)
@@ -156,12 +160,15 @@ def run_cli(args: argparse.Namespace) -> int:
     outcome = adaptation.run()
     rows = [f'  {k:34s} {v:9.4f} -> {outcome.result_scores[k]:9.4f}'
             for k, v in outcome.start_scores.items()]
-    print(f'adapt: {outcome.steps} steps in {outcome.seconds / 60:.1f} min on '
-          f'{len(outcome.frames)} pairs; scores (lower is better), start -> result:')
+    trained = outcome.info['adapted']['steps_trained']
+    print(f'adapt: {trained} steps in {outcome.seconds / 60:.1f} min on '
+          f'{len(outcome.frames)} pairs; the weights of step {outcome.steps}; scores (lower '
+          f'is better), start -> result:')
     print('\n'.join(rows))
     if outcome.worse:
-        print(f'adapt: REJECTED, worse than the start by more than {100 * cfg.tolerance:g} % '
-              f'on: {"; ".join(outcome.worse)}. {out} was not written; the candidate is '
+        print(f'adapt: REJECTED, no scored checkpoint passes the guard; the last one is worse '
+              f'than the start by more than {100 * cfg.tolerance:g} % on: '
+              f'{"; ".join(outcome.worse)}. {out} was not written; the candidate is '
               f'{state / "last.safetensors"}', file=sys.stderr)
         return 1
     adaptation.write(out, outcome)

@@ -25,16 +25,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from orstereo_ros.apps.process import (
-    CAMERA_INFO,
-    COMPRESSED_IMAGE,
-    IMAGE,
     QUEUE_SIZE,
     StereoTopics,
-    info_topic,
     stereo_topics_of,
 )
 from orstereo_ros.apps.process_bag import is_bag
-from orstereo_ros.bag.reader import BagMessage, BagReader, TopicInfo
+from orstereo_ros.bag.reader import BagMessage, BagReader
 from orstereo_ros.engine.result import to_rgb_float
 from orstereo_ros.errors import BagError, ConfigError, OrstereoError
 from orstereo_ros.stamps import NS_PER_S
@@ -76,14 +72,6 @@ class _Pair(NamedTuple):
     right: int
 
 
-class _TopicsOf(NamedTuple):
-    """What stereo_topics_of reads of a reader: its topics (here with a placeholder
-    camera_info beside each image topic without one: not needed to adapt) and its damage."""
-
-    topics: dict[str, TopicInfo]
-    damage: list[BagError]
-
-
 class _Skips:
     """Skipped messages and pairs: counted, the first few named through `log`."""
 
@@ -118,8 +106,8 @@ def sample_flight_frames(path: str | Path, count: int, *, topics: dict[str, str]
     Args:
         path: a bag (is_bag).
         count: how many pairs (>= 1).
-        topics: explicit names, as process_bag's: left_image, right_image (and left_info,
-            right_info, which must then exist; they are not read).
+        topics: explicit names, as process_bag's: left_image, right_image (left_info and
+            right_info, when given, must exist; they are not read).
         log: where skips, damage and the summary line go.
     Returns:
         FlightFrames of (H, W, 3) uint8 RGB images (mono, 16-bit and float images converted
@@ -140,8 +128,7 @@ def sample_flight_frames(path: str | Path, count: int, *, topics: dict[str, str]
     name = path.stem if path.is_file() else path.name
     skips = _Skips(log)
     with BagReader(path, on_error='skip') as reader:
-        view = _TopicsOf(_with_info_placeholders(reader.topics), reader.damage)
-        stereo = stereo_topics_of(view, path, topics)  # (reads .topics and .damage only)
+        stereo = stereo_topics_of(reader, path, topics, require_info=False)
         pairs = _list_pairs(reader, path, stereo, skips)
         damage = reader.errors or reader.damage
         if damage:
@@ -162,18 +149,6 @@ def sample_flight_frames(path: str | Path, count: int, *, topics: dict[str, str]
     log(f'{path}: {len(frames)} of {len(pairs)} stereo pairs sampled'
         + ''.join(f', {what}' for what in counted))
     return frames
-
-
-def _with_info_placeholders(topics: dict[str, TopicInfo]) -> dict[str, TopicInfo]:
-    """`topics` plus a CameraInfo placeholder where an image topic's camera_info sibling
-    (process_bag's rule) is missing, so that find_stereo_topics finds pairs without one."""
-    out = dict(topics)
-    for info in topics.values():
-        if info.type in (IMAGE, COMPRESSED_IMAGE):
-            sibling = info_topic(info.name)
-            if sibling not in out:
-                out[sibling] = TopicInfo(sibling, CAMERA_INFO, 0, [], '', '', '')
-    return out
 
 
 def _header_stamp_ns(data: bytes) -> int | None:

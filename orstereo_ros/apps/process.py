@@ -135,8 +135,8 @@ class StereoTopics(NamedTuple):
 
     left_image: str
     right_image: str
-    left_info: str
-    right_info: str
+    left_info: str | None  # None only from find_stereo_topics(require_info=False)
+    right_info: str | None
     namespace: str
 
     def output(self, name: str) -> str:
@@ -159,8 +159,10 @@ def info_topic(image_topic: str) -> str:
 
 def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None = None,
                        right_image: str | None = None, left_info: str | None = None,
-                       right_info: str | None = None, source: str = 'bag') -> StereoTopics:
-    """Find '<ns>/left/<image>' + '<ns>/right/<image>' Image topics and their camera_info.
+                       right_info: str | None = None, source: str = 'bag',
+                       require_info: bool = True) -> StereoTopics:
+    """Find '<ns>/left/<image>' + '<ns>/right/<image>' Image topics and their camera_info
+    (with require_info False, a camera_info that is not there is None instead of an error).
 
     Names given explicitly win; the rest are derived (camera_info as a sibling of the image,
     the right image by replacing 'left' with 'right'). A pair recorded compressed
@@ -220,14 +222,14 @@ def find_stereo_topics(topics: dict[str, TopicInfo], *, left_image: str | None =
     if right_info is None and info_topic(right_image) in topics:
         right_info = info_topic(right_image)
     for what, name in (('left camera_info', left_info), ('right camera_info', right_info)):
-        if name is None:
+        if name is None and require_info:
             msg = (f'no {what} topic in {source} (looked for a camera_info sibling of the '
                    f'images); name it with --left-info/--right-info')
             raise BagError(msg)
     for name, expected in ((left_image, (IMAGE, COMPRESSED_IMAGE)),
                            (right_image, (IMAGE, COMPRESSED_IMAGE)),
                            (left_info, (CAMERA_INFO,)), (right_info, (CAMERA_INFO,))):
-        if topics[name].type not in expected:
+        if name is not None and topics[name].type not in expected:
             raise BagError(f'topic {name} in {source} has type {topics[name].type}, '
                            f'expected {" or ".join(expected)}')
     head = _base_topic(left_image).rpartition('/')[0]
@@ -335,11 +337,12 @@ def copy_topic(writer: BagWriter, info: TopicInfo) -> None:
 
 
 
-def stereo_topics_of(reader: BagReader, path: str | Path, topics: dict[str, str] | None = None
-                     ) -> StereoTopics:
+def stereo_topics_of(reader: BagReader, path: str | Path, topics: dict[str, str] | None = None,
+                     require_info: bool = True) -> StereoTopics:
     """The stereo topics of an open bag; a damaged bag without them names its damage."""
     try:
-        return find_stereo_topics(reader.topics, source=str(path), **(topics or {}))
+        return find_stereo_topics(reader.topics, source=str(path), require_info=require_info,
+                                  **(topics or {}))
     except BagError as err:
         if not reader.damage:
             raise

@@ -19,10 +19,15 @@ that what the renderer taught is not forgotten.
 
 Held back: with more than HOLD_OUT_MIN_FRAMES frames every HOLD_OUT_EVERY-th frame (evenly
 over the inputs) is never trained on; with fewer, the bottom HOLD_OUT_BAND of every frame's
-rows is never cropped. The guard (guard_scores) scores the start and the result on both the
-rendered validation set (EPE, both modes) and the held-back pairs (the mean photometric
-reconstruction error of the default pipeline and of the network alone); `evaluate_guard`
-rejects a result worse than the start by more than `tolerance` on any score.
+rows is never cropped. The guard (guard_scores) scores the start, and the weights every
+`score_minutes` of training and at the end, on both the rendered validation set (EPE, both
+modes) and the held-back pairs (the mean photometric reconstruction error of the default
+pipeline and of the network alone); `evaluate_guard` fails weights worse than the start by
+more than `tolerance` on any score. The result is the scored checkpoint that passes and is
+best on the held-back pairs (`merit`); when none passes, the adaptation is rejected. Why a
+choice among checkpoints: the real steps pull the network alone away from the rendered scenes
+little by little (session 18: +5 to +10 % rendered EPE after 26 minutes), while its gain on
+the held-back pairs comes early.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ import numpy as np
 import torch
 
 from orstereo_ros.engine.config import EngineConfig
-from orstereo_ros.engine.engine import StereoEngine, phase1_shape
+from orstereo_ros.engine.engine import StereoEngine, phase1_shape, resolve_device
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.errors import CheckpointError, ConfigError, InputError, OrstereoError
 from orstereo_ros.model.checkpoint import load_checkpoint, save_checkpoint
@@ -72,9 +77,9 @@ HOLD_OUT_MIN_FRAMES = 12  # more frames than this: whole frames are held back
 HOLD_OUT_EVERY = 6  # ... every 6th of them
 HOLD_OUT_BAND = 0.2  # else the bottom fifth of each frame's rows
 MAX_HELD_OUT = 6  # pairs the guard scores (the first of the held-back ones, evenly)
+RENDERED_FULL_SHARE = 2 / 3  # rendered steps in phase-1 mode (the rest refine)
 RENDERED_SEED = 700_000_000  # rendered training pool (validation uses data.VALIDATION_SEED)
 MIN_PHASE2_WIDTH = 192  # narrower frames get no phase-2 view
-STATE_FILES = ('last.safetensors', 'optimizer.pt', 'progress.json', 'log.csv')
 
 
 class AdaptationRejected(OrstereoError):
@@ -85,10 +90,10 @@ class AdaptationRejected(OrstereoError):
 class AdaptMix:
     """Shares of the four step kinds (normalised to sum 1)."""
 
-    phase1: float = 0.35  # the network alone on the phase-1 view (+ mirror)
-    refine: float = 0.25  # refine SGBM on the phase-1 view (the default pipeline)
-    phase2: float = 0.25  # refine the upsampled phase 1 on the full-resolution view
-    rendered: float = 0.15  # rendered pairs with GT (either mode)
+    phase1: float = 0.3  # the network alone on the phase-1 view (+ mirror)
+    refine: float = 0.2  # refine SGBM on the phase-1 view (the default pipeline)
+    phase2: float = 0.2  # refine the upsampled phase 1 on the full-resolution view
+    rendered: float = 0.3  # rendered pairs with GT (2/3 phase 1, 1/3 refine)
 
     def kinds(self) -> tuple[tuple[str, ...], np.ndarray]:
         """(names, probabilities)."""
@@ -108,7 +113,7 @@ class AdaptConfig:
     batch_size: int = 2
     crop_height: int = 256
     crop_width: int = 320
-    lr: float = 1e-4
+    lr: float = 3e-5
     warmup_steps: int = 20
     iters: int = 4
     phase1_width: int = EngineConfig.phase1_width
@@ -120,10 +125,13 @@ class AdaptConfig:
     validation_pairs: int = 8  # rendered validation pairs the guard scores
     tolerance: float = 0.02  # the guard: at most this much worse on any score
     checkpoint_minutes: float = 3.0
+    score_minutes: float = 6.0  # the guard scores the weights this often (0: at the end only)
     threads: int = 2
+    device: str = 'auto'  # torch device (auto: cuda when available)
     seed: int = 0
 
     def __post_init__(self) -> None:
+        EngineConfig(device=self.device)  # the engine's check of the name
         if self.minutes <= 0 and self.max_steps <= 0:
             raise ConfigError('adapt needs a time budget (minutes > 0) or max_steps > 0')
         for name in ('batch_size', 'iters', 'threads', 'rendered_pool', 'validation_pairs'):
@@ -257,7 +265,7 @@ def prepare_frame(name: str, left: np.ndarray, right: np.ndarray, model: ORStere
     phase2 = None
     if w >= MIN_PHASE2_WIDTH:
         width1 = max(64, int(round(w / cfg.phase2_factor / SIZE_MULTIPLE)) * SIZE_MULTIPLE)
-        engine = StereoEngine(model, EngineConfig(device='cpu', phase1_width=width1,
+        engine = StereoEngine(model, EngineConfig(device=cfg.device, phase1_width=width1,
                                                   max_disparity=cfg.max_disparity,
                                                   two_phase=False), name='orstereo_phase1')
         start = engine.infer(left, right)
@@ -283,13 +291,14 @@ def held_out_score(model: ORStereo, pairs: Sequence[tuple[str, np.ndarray, np.nd
                    cfg: AdaptConfig, initializer: str) -> float:
     """Mean photometric reconstruction error (model.photometric, in-view pixels) of the
     engine's disparity on the held-back pairs (lower is better)."""
-    engine = StereoEngine(model, EngineConfig(device='cpu', initializer=initializer,
+    engine = StereoEngine(model, EngineConfig(device=cfg.device, initializer=initializer,
                                               phase1_width=cfg.phase1_width,
                                               max_disparity=cfg.max_disparity))
     scores = []
     for _, left, right in pairs:
         result = engine.infer(left, right)
         lt, rt = (image_tensor(np.ascontiguousarray(x))[None] for x in (left, right))
+        # scored on the host: the same numbers on every device
         disp = torch.from_numpy(np.nan_to_num(result.disparity))[None, None]
         error, in_view = reconstruction_error(lt, rt, disp)
         scores.append(float((error * in_view).sum() / in_view.sum().clamp_min(1.0)))
@@ -301,7 +310,7 @@ def guard_scores(model: ORStereo, held_out: Sequence[tuple[str, np.ndarray, np.n
                  validation: list[dict[str, torch.Tensor]], cfg: AdaptConfig
                  ) -> dict[str, float]:
     """Every score the guard compares (lower is better for each)."""
-    val = validate(model, validation, torch.device('cpu'), cfg.iters)
+    val = validate(model, validation, next(model.parameters()).device, cfg.iters)
     scores = {'rendered-full-epe': val['val-full-epe'],
               'rendered-refine-epe': val['val-refine-epe']}
     if held_out:
@@ -324,6 +333,14 @@ def evaluate_guard(start: dict[str, float], result: dict[str, float], tolerance:
     return worse
 
 
+def merit(start: dict[str, float], result: dict[str, float]) -> float:
+    """How much better `result` is than `start`: the mean relative change of the held-back
+    photometric scores (of every score when there are none); lower is better, 0 = as the
+    start. The guard's choice among the scored checkpoints that pass it."""
+    keys = [k for k in start if k.startswith('held-out')] or list(start)
+    return float(np.mean([result[k] / start[k] - 1 for k in keys]))
+
+
 def file_sha256(path: str | Path) -> str:
     """Hex SHA-256 of a file."""
     digest = hashlib.sha256()
@@ -336,7 +353,7 @@ def file_sha256(path: str | Path) -> str:
 def _signature(names: Sequence[str], cfg: AdaptConfig, start_sha: str) -> str:
     """What a resumed adaptation must share with the one it resumes."""
     recipe = asdict(cfg)
-    for per_invocation in ('minutes', 'max_steps', 'threads', 'checkpoint_minutes'):
+    for per_invocation in ('minutes', 'max_steps', 'threads', 'checkpoint_minutes', 'device'):
         recipe.pop(per_invocation)
     text = json.dumps({'frames': list(names), 'config': recipe, 'start': start_sha},
                       sort_keys=True)
@@ -385,8 +402,10 @@ class Adaptation:
         self.signature = _signature(self.names, cfg, self.start_sha)
         self.progress = self._read_progress()
         resumed = bool(self.progress)
+        self.device = resolve_device(cfg.device)
         self.model = load_checkpoint(self.state_dir / 'last.safetensors')[0] if resumed \
             else copy.deepcopy(self.start_model)
+        self.model.to(self.device)
         log(f'adapt: {len(train)} training frames, {len(self.held_out)} held-back '
             f'{"bands" if self.band else "frames"}; '
             + (f'resuming at step {self.progress["step"]}' if resumed else 'starting'))
@@ -396,6 +415,27 @@ class Adaptation:
         self.validation = validation_set(SampleConfig(), count=cfg.validation_pairs)
         self.loss_weights = LossWeights()
         self.proxy_weights = self.loss_weights.without_occlusion()
+        # the best scored checkpoint that passes the guard: {'step', 'scores', 'merit'}
+        self.best: dict[str, Any] | None = self.progress.get('best')
+        self.scored: list[dict[str, Any]] = self.progress.get('scored', [])
+
+    def _score(self, step: int, start: dict[str, float]) -> None:
+        """Score the weights as they are now; keep them (best.safetensors) when they pass
+        the guard and are the best so far."""
+        self.model.eval()
+        scores = guard_scores(self.model, self.held_out, self.validation, self.cfg)
+        self.model.train()
+        worse = evaluate_guard(start, scores, self.cfg.tolerance)
+        value = merit(start, scores)
+        self.scored.append({'step': step, 'scores': scores, 'merit': value, 'passes': not worse})
+        verdict = 'fails the guard: ' + '; '.join(worse) if worse else f'merit {value:+.4f}'
+        self.log(f'step {step}: ' + ', '.join(f'{k} {v:.4f}' for k, v in scores.items())
+                 + f' ({verdict})')
+        if not worse and (self.best is None or value < self.best['merit']):
+            self.state_dir.mkdir(parents=True, exist_ok=True)
+            save_checkpoint(self.state_dir / 'best.safetensors', self.model,
+                            {**self.start_info, 'adapt_step': step})
+            self.best = {'step': step, 'scores': scores, 'merit': value}
 
     def _read_progress(self) -> dict[str, Any]:
         path = self.state_dir / 'progress.json'
@@ -422,7 +462,7 @@ class Adaptation:
         torch.save({'optimizer': opt.state_dict()}, tmp)
         tmp.replace(self.state_dir / 'optimizer.pt')
         progress = {'signature': self.signature, 'step': step, 'seconds': round(seconds, 1),
-                    'start_scores': start_scores}
+                    'start_scores': start_scores, 'best': self.best, 'scored': self.scored}
         (self.state_dir / 'progress.tmp').write_text(json.dumps(progress, indent=2))
         (self.state_dir / 'progress.tmp').replace(self.state_dir / 'progress.json')
 
@@ -433,7 +473,7 @@ class Adaptation:
             picks = rng.integers(len(self.rendered), size=cfg.batch_size)
             batch = {k: torch.stack([self.rendered[i][k] for i in picks])
                      for k in self.rendered[0]}
-            return batch, 'full' if rng.random() < 0.5 else 'refine'
+            return batch, 'full' if rng.random() < RENDERED_FULL_SHARE else 'refine'
         frames = [f for f in self.frames if kind != 'phase2' or f.phase2 is not None]
         frame = frames[int(rng.integers(len(frames)))]
         view = frame.phase2 if kind == 'phase2' else frame.phase1
@@ -454,6 +494,7 @@ class Adaptation:
         opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=1e-5)
         if self.progress:
             opt.load_state_dict(torch.load(self.state_dir / 'optimizer.pt',
+                                           map_location=self.device,
                                            weights_only=True)['optimizer'])
             match_state_layout(opt)
         kinds, probs = cfg.mix.kinds()
@@ -472,6 +513,7 @@ class Adaptation:
         bar = tqdm(total=int(budget) if budget else cfg.max_steps, initial=int(seconds),
                    unit='s', desc='adapt', mininterval=5)
         last_save = time.time()
+        last_score = seconds
         with log_path.open('a', newline='') as log_file:
             writer = csv.DictWriter(log_file, fieldnames=fields, extrasaction='ignore')
             if new_log:
@@ -482,7 +524,7 @@ class Adaptation:
                     t0 = time.time()
                     kind = kinds[int(rng.choice(len(kinds), p=probs))]
                     batch, mode = self._batch(kind, rng)
-                    batch = batch_to(batch, torch.device('cpu'), True)
+                    batch = batch_to(batch, self.device, True)
                     lr = cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup_steps))
                     for g in opt.param_groups:
                         g['lr'] = lr
@@ -510,6 +552,11 @@ class Adaptation:
                     bar.set_postfix(step=step, kind=kind, photo=f'{terms.get("photo", 0):.4f}',
                                     epe=f'{terms.get("epe", float("nan")):.2f}')
                     bar.update(0)
+                    if cfg.score_minutes and seconds - last_score >= cfg.score_minutes * 60:
+                        t1 = time.time()
+                        self._score(step, start_scores)
+                        seconds += time.time() - t1  # scoring counts in the budget
+                        last_score = seconds
                     if time.time() - last_save > cfg.checkpoint_minutes * 60:
                         log_file.flush()
                         self._save(opt, step, seconds, start_scores)
@@ -517,20 +564,27 @@ class Adaptation:
             finally:
                 bar.close()
                 self._save(opt, step, seconds, start_scores)
-        self.model.eval()
-        result_scores = guard_scores(self.model, self.held_out, self.validation, cfg)
-        self.log('result: ' + ', '.join(f'{k} {v:.4f}' for k, v in result_scores.items()))
-        worse = evaluate_guard(start_scores, result_scores, cfg.tolerance)
+        if not self.scored or self.scored[-1]['step'] != step:
+            self._score(step, start_scores)
+            self._save(opt, step, seconds, start_scores)
+        last = self.scored[-1]
+        chosen = self.best or last
+        worse = [] if self.best else evaluate_guard(start_scores, last['scores'],
+                                                    cfg.tolerance)
         info = {**self.start_info, 'adapted': {
             'on': self.names, 'held_out': [name for name, _, _ in self.held_out],
-            'held_out_kind': 'bands' if self.band else 'frames', 'steps': step,
-            'seconds': round(seconds, 1), 'start_weights': str(self.start_path),
-            'start_sha256': self.start_sha, 'config': asdict(cfg),
-            'start_scores': start_scores, 'result_scores': result_scores,
+            'held_out_kind': 'bands' if self.band else 'frames', 'steps': chosen['step'],
+            'steps_trained': step, 'seconds': round(seconds, 1),
+            'start_weights': str(self.start_path), 'start_sha256': self.start_sha,
+            'config': asdict(cfg), 'start_scores': start_scores,
+            'result_scores': chosen['scores'], 'scored': self.scored,
             'date': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}}
-        return AdaptOutcome(step, seconds, start_scores, result_scores, worse, self.names,
-                            [name for name, _, _ in self.held_out], self.band, info)
+        return AdaptOutcome(chosen['step'], seconds, start_scores, chosen['scores'], worse,
+                            self.names, [name for name, _, _ in self.held_out], self.band,
+                            info)
 
     def write(self, out: str | Path, outcome: AdaptOutcome) -> None:
-        """Write the adapted weights with their metadata to `out` (atomically)."""
-        save_checkpoint(out, self.model, outcome.info)
+        """Write the chosen weights (the best scored checkpoint that passes the guard) with
+        their metadata to `out` (atomically)."""
+        model, _ = load_checkpoint(self.state_dir / 'best.safetensors')
+        save_checkpoint(out, model, outcome.info)

@@ -87,7 +87,7 @@ def test_a_passing_result_carries_its_provenance_and_resumes(tmp_path, pair, cap
     assert main([*args, '--max-steps', '1']) == 0
     _, _, info = read_checkpoint(out)
     adapted = info['adapted']
-    assert adapted['on'] == ['scene'] and adapted['steps'] == 1
+    assert adapted['on'] == ['scene'] and adapted['steps'] == adapted['steps_trained'] == 1
     assert adapted['held_out'] == ['scene (rows 102-128)'] and adapted['held_out_kind'] == 'bands'
     assert set(adapted['start_scores']) == {'rendered-full-epe', 'rendered-refine-epe',
                                             'held-out-photometric-pipeline',
@@ -99,7 +99,9 @@ def test_a_passing_result_carries_its_provenance_and_resumes(tmp_path, pair, cap
     # a second run in the same state resumes at step 1 and goes on to step 2
     assert main([*args, '--max-steps', '2', '--overwrite']) == 0
     assert 'resuming at step 1' in capsys.readouterr().out
-    assert read_checkpoint(out)[2]['adapted']['steps'] == 2
+    again = read_checkpoint(out)[2]['adapted']
+    assert again['steps_trained'] == 2 and again['steps'] in (1, 2)
+    assert [s['step'] for s in again['scored']] == [1, 2]
     rows = (tmp_path / 'adapted.safetensors.adapt' / 'log.csv').read_text().splitlines()
     assert [r.split(',')[0] for r in rows] == ['step', '1', '2']
     progress = json.loads((tmp_path / 'adapted.safetensors.adapt' / 'progress.json')

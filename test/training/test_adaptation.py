@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from orstereo_ros.errors import ConfigError, InputError
 from orstereo_ros.training.adaptation import (
     HOLD_OUT_BAND,
     AdaptConfig,
@@ -15,7 +16,6 @@ from orstereo_ros.training.adaptation import (
     split_frames,
     trainable_rows,
 )
-from orstereo_ros.errors import ConfigError, InputError
 
 
 def frames(count: int, h: int = 100, w: int = 64):
