@@ -43,6 +43,14 @@
     # [live, 0..1] adaptive phase 2: the fraction of tiles refined (rounded up; 0 = none, 1 =
     #   all)
     phase2_fraction: 0.25
+    # [live, photometric | none] phase-2 guard: photometric (per pixel, the phase-2 disparity is
+    #   kept only where its 7x7-window SSIM + L1 reconstruction error (luminance) is below that
+    #   of the upsampled phase 1 by phase2_guard_margin, blended in over one more margin; phase
+    #   1 where a match is out of view) or none (phase 2 as it comes)
+    phase2_guard: photometric
+    # [live, 0..1] photometric phase-2 guard: how much lower the phase-2 window error must be
+    #   (units of 0.85 x (1 - SSIM) / 2 + 0.15 x L1 on [0, 1] intensities; 0 = any improvement)
+    phase2_guard_margin: 0.005
     # [live, network | sgbm] phase-1 initial disparity: sgbm (OpenCV SGBM, refined by RRU + NLR)
     #   or network (BDE + BME)
     initializer: sgbm

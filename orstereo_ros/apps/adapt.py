@@ -153,7 +153,8 @@ def run_cli(args: argparse.Namespace) -> int:
         bags, scenes = collect_inputs(args.inputs)
         frames = load_frames(bags, scenes, args.frames_per_bag, args.max_frames)
         state = Path(args.state) if args.state else out.with_name(out.name + '.adapt')
-        adaptation = Adaptation(args.weights or default_weights_path(), frames, cfg, state)
+        adaptation = Adaptation(args.weights or default_weights_path(), frames, cfg, state,
+                                log=lambda text: print(text, flush=True))
     except OrstereoError as err:
         print(f'adapt: {err}', file=sys.stderr)
         return 2

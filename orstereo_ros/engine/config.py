@@ -20,7 +20,7 @@ __all__ = ['ALIASES', 'ALIAS_DESCRIPTION', 'ENGINE_SETTINGS', 'INITIALIZERS', 'I
 PRECISIONS = ('fp32', 'fp16', 'bf16')
 INITIALIZERS = ('network', 'sgbm')
 PHASE2_TILES = ('all', 'adaptive')
-PHASE2_GUARDS = ('photometric', 'off')
+PHASE2_GUARDS = ('photometric', 'none')  # not 'off': YAML reads off as false
 RUNTIMES = ('torch', 'onnxruntime')
 SIZE_STEP = 32  # = model.orstereo.SIZE_MULTIPLE (test/engine checks)
 ITERATIONS = (1, 64)
@@ -68,10 +68,10 @@ class EngineConfig:
                                      '(rounded up; 0 = none, 1 = all)', low=0.0, high=1.0)
     phase2_guard: str = setting('photometric', 'phase-2 guard: photometric (per pixel, the '
                                 'phase-2 disparity is kept only where its 7x7-window SSIM + L1 '
-                                'reconstruction error is below that of the upsampled phase 1 '
-                                'by phase2_guard_margin, blended in over one more margin; '
-                                'phase 1 where a match is out of view) or off (phase 2 as it '
-                                'comes)', choices=PHASE2_GUARDS)
+                                'reconstruction error (luminance) is below that of the '
+                                'upsampled phase 1 by phase2_guard_margin, blended in over '
+                                'one more margin; phase 1 where a match is out of view) or '
+                                'none (phase 2 as it comes)', choices=PHASE2_GUARDS)
     phase2_guard_margin: float = setting(0.005, 'photometric phase-2 guard: how much lower the '
                                          'phase-2 window error must be (units of 0.85 x (1 - '
                                          'SSIM) / 2 + 0.15 x L1 on [0, 1] intensities; 0 = any '

@@ -281,6 +281,7 @@ class StereoEngine:
             chosen = list(range(n))
         if not chosen:
             return d_init, o_init, u_init, (0, n)
+        boxes = None  # the guard's regions: all of the image, or the tiles refined
         if h <= cfg.patch_size and w <= cfg.patch_size:
             d, o, u = self._refine_whole(left, warped, d_init, o_init, iters)
             tiles = (1, 1)
@@ -301,11 +302,15 @@ class StereoEngine:
             o = blend_o.result(fill=o_init if fill else None)
             u = blend_u.result(fill=u_init if fill else None)
             tiles = (len(chosen), n)
+            if fill:
+                p = cfg.patch_size
+                boxes = [(y, min(y + p, h), x, min(x + p, w))
+                         for y, x in (plan.origins[i] for i in chosen)]
         if cfg.phase2_guard == 'photometric':
             self._sync()
             t = time.perf_counter()
-            weight = guard_weight(left, right, d_init, d, cfg.phase2_guard_margin,
-                                  warped_init=warped, in_view_init=in_view)
+            weight = guard_weight(left, right, d_init, d, cfg.phase2_guard_margin, o_init,
+                                  warped_init=warped, in_view_init=in_view, boxes=boxes)
             d, u = blend(weight, d_init, d), blend(weight, u_init, u)
             self._sync()
             if timings is not None:

@@ -2,62 +2,150 @@
 explains the pair better than the upsampled phase 1 does.
 
 Rule, per pixel: e1 and e2 are the photometric reconstruction errors
-(model.photometric: alpha x (1 - SSIM) / 2 + (1 - alpha) x L1) of the phase-1 disparity
-(upsampled) and of phase 2's, each the mean over a WINDOW x WINDOW box of the pixels whose
-match is in view. Phase 2's weight is w = clamp((e1 - e2 - m) / m, 0, 1) with the margin
-m = phase2_guard_margin: 0 while phase 2 is not better by m, 1 once it is better by 2 m, a
-ramp between (m = 0: 1 where e2 < e1, else 0). The result is d1 + w (d2 - d1); the last RRU
-update follows the same weight, so the confidence sees the update of the disparity it gets.
+(model.photometric.photometric_error: alpha x (1 - SSIM) / 2 + (1 - alpha) x L1, as
+reconstruction_error, with the row warp below) of the luminance (Rec. 601
+weights: a third of the cost of RGB, and on the rendered sets below the same EPE and harm to
+0.001 px) under the phase-1 disparity (upsampled) and under phase 2's, each averaged over a
+WINDOW x WINDOW box, each pixel of the box weighted by (1 - phase 1's occlusion probability)
+x in view (its match inside the right image). Phase 2's weight is
+w = clamp((e1 - e2 - m) / m, 0, 1) with the margin m = phase2_guard_margin: 0 while phase 2
+is not better by m, 1 once it is better by 2 m, a ramp between (m = 0: 1 where e2 < e1, else
+0). The result is d1 + w (d2 - d1); the last RRU update follows the same weight, so the
+confidence sees the update of the disparity it gets.
 
-Where either match (phase 1's or phase 2's) falls outside the right image there is no
-photometric evidence, and phase 1 is kept (w = 0): phase 2 has to show that it is better;
-where nobody can tell, phase 1 stays. Phase 1's occlusion probability does not gate the
-rule: where it is high (>= 0.5) the comparison still decides. Measured (below), gating it
-(phase 1 kept there) leaves the harm where it is and gives back a third of the guard's gain
-on the detail set: most such pixels are visible by GT (phase 1's occlusion is wrong there, at
-thin structures and edges SGBM missed), and keeping phase 2 there instead raises the harm
-(+0.005 px on the default set). The occlusion probability itself stays phase 2's (the guard
-judges disparities only).
+Where the photometric evidence is unusable:
+- either match (phase 1's or phase 2's) falls outside the right image, or within 1 px of its
+  border (the 3x3 SSIM there sees the warp's zeros): phase 1 is kept (w = 0), and these
+  pixels are left out of the window means. Phase 2 has to show that it is better; where
+  nobody can tell, phase 1 stays (as where the images are flat: e1 = e2, so w = 0);
+- occluded pixels (phase 1's occlusion probability p): an occluded pixel has no true match,
+  so its own error says nothing; it is left out of the window means (weight 1 - p), so an
+  occluded pixel is judged by the visible pixels around it, and a window with none keeps
+  phase 1. Without that weight a shifted disparity that "explains" an occluded band (it
+  samples the background beside the occluder) spills into the visible pixels next to it.
+  Keeping phase 1 wherever p >= 0.5 instead gives back a third of the guard's gain on the
+  detail set at the same harm (most such pixels are visible by GT: phase 1's occlusion is
+  wrong there, at thin structures and edges SGBM missed); keeping phase 2 there raises the
+  harm (+0.005 px on the default set).
+The occlusion probability itself stays phase 2's (the guard judges disparities only).
 
-Why these values (python -m orstereo_ros.evaluate, 960x544 rendered pairs, phase1_width 320,
-phase2_tiles all; harm = mean change of the error of the non-occluded pixels phase 1 has
-within 1 px): without the guard phase 2 adds 0.020 px there on 6 pairs of the default scene
-(0.053 px on the worst) and 0.018 px (0.039) on 4 of the detail scene, and moves the EPE by
-+0.4 % / -0.7 %. With window 7 and margin 0.005 the harm is at most 0.003 px on any pair and
-the EPE is below phase 1's on both sets (-0.05 % / -0.24 %); margin 0 keeps more of the
-detail set's gain (-0.47 %) at up to 0.017 px of harm, 0.01 keeps almost nothing.
+Why these values (harm = the mean change of the error over the non-occluded pixels phase 1
+has within 1 px, python -m orstereo_ros.evaluate with orstereo and orstereo_phase1;
+phase2_tiles all). 6 rendered 960x544 pairs of the default scene (out/guardval,
+phase1_width 320): without the guard phase 2 adds 0.020 px there (0.053 on the worst pair)
+and 0.4 % to the EPE; with window 7 and margin 0.005, -0.001 px (at most 0.0002) and the
+EPE is 0.08 % below phase 1's. 4 pairs of the detail scene: 0.018 px (0.039) and -0.7 % EPE
+without; at most 0.0005 px and -0.23 % with. 12 192x320 pairs (phase1_width 160): 0.033 px
+(0.130) and +0.25 % without; at most 0.011 px and -0.11 % with. A smaller margin keeps more
+of phase 2's gains at more harm (margin 0: -0.46 % EPE on the detail set, -0.25 % on the
+small pairs, harm up to 0.034 px); 0.01 keeps almost none of them.
+
+Cost: two SSIM + L1 maps, one warp and a few box means; on the tiles refined only (`boxes`,
+each with its matches' columns), the whole image when every tile is. At 1920x1080 on 2
+(busy) CPU cores: 1.0 s for the whole image, 2.3 % of phase 2 on every tile (42 s); 0.4 s
+for the 3 of 12 tiles adaptive phase 2 refines, 5 % of its 7.7 s.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 
-from orstereo_ros.model.photometric import photometric_error, reconstruction_error
+from orstereo_ros.model.photometric import photometric_error
 
-__all__ = ['WINDOW', 'blend', 'guard_weight', 'window_error']
+__all__ = ['WINDOW', 'Box', 'blend', 'guard_weight', 'window_error']
 
 WINDOW = 7  # box side of the error means (px, odd)
 _EPS = 1e-6
+_LUMA = (0.299, 0.587, 0.114)
+# (y0, y1, x0, x1): a region of the image, e.g. a refined tile clipped to the image.
+Box = tuple[int, int, int, int]
 
 
-def window_error(error: torch.Tensor, in_view: torch.Tensor, window: int = WINDOW
-                 ) -> torch.Tensor:
-    """(B,1,H,W) per-pixel error -> its mean over the in-view pixels of each window x window
-    box (0 where a box holds none)."""
-    v = in_view.float()
+def _luma(rgb: torch.Tensor | None) -> torch.Tensor | None:
+    """(B,3,H,W) -> (B,1,H,W) luminance (any other channel count: its mean)."""
+    if rgb is None:
+        return None
+    if rgb.shape[1] != 3:
+        return rgb.float().mean(dim=1, keepdim=True)
+    r, g, b = rgb.float().unbind(dim=1)
+    return (_LUMA[0] * r + _LUMA[1] * g + _LUMA[2] * b)[:, None]
+
+
+def _row_warp(right: torch.Tensor, disp: torch.Tensor, x0: int = 0, width: int | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """warp_by_disparity of the columns [x0, x0 + w) of an image `width` wide (default: w):
+    right sampled at x - d on each row (linear), zero and out of view where x - d leaves the
+    image (or the crop). The sample positions are computed in the image's own column frame,
+    so a crop gives exactly the values of the whole image (grid_sample's normalised
+    coordinates move with the crop's size by ~1e-4 px, which the margin's 1 / m ramp would
+    turn into weight differences of ~1e-3)."""
+    b, c, h, w = right.shape
+    width = w if width is None else width
+    cols = torch.arange(x0, x0 + w, device=disp.device, dtype=disp.dtype).view(1, 1, 1, w)
+    u = cols - disp
+    in_view = (u >= 0) & (u <= width - 1) & (u >= x0) & (u <= x0 + w - 1)
+    u0 = torch.floor(u)
+    frac = torch.where(in_view, u - u0, torch.zeros_like(u)).to(right.dtype)
+    i0 = torch.where(in_view, u0 - x0, torch.zeros_like(u0)).long()
+    i1 = (i0 + 1).clamp(max=w - 1)
+    g0 = right.gather(3, i0.expand(b, c, h, w))
+    g1 = right.gather(3, i1.expand(b, c, h, w))
+    warped = torch.where(in_view, g0 + frac * (g1 - g0), torch.zeros_like(g0))
+    return warped, in_view.to(right.dtype)
+
+
+def _erode3(mask: torch.Tensor) -> torch.Tensor:
+    """(B,1,H,W) 0/1 in-view mask -> 1 only where its whole 3x3 neighbourhood is in view: the
+    3x3 SSIM of a pixel next to an out-of-view one compares with the warp's zeros."""
+    return -F.max_pool2d(-mask.float(), 3, stride=1, padding=1)
+
+
+def _box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
+    """window x window box mean (zero padded), separable: two 1-D pools."""
     pad = window // 2
-    num = F.avg_pool2d(error.float() * v, window, stride=1, padding=pad,
-                       count_include_pad=False)
-    den = F.avg_pool2d(v, window, stride=1, padding=pad, count_include_pad=False)
-    return num / den.clamp_min(_EPS)
+    x = F.avg_pool2d(x, (1, window), stride=1, padding=(0, pad))
+    return F.avg_pool2d(x, (window, 1), stride=1, padding=(pad, 0))
+
+
+def window_error(error: torch.Tensor, weight: torch.Tensor, window: int = WINDOW
+                 ) -> torch.Tensor:
+    """(B,C,H,W) per-pixel errors -> their `weight`ed means over each window x window box (0
+    where a box has no weight)."""
+    c = error.shape[1]
+    sums = _box_sum(torch.cat([error.float() * weight, weight.float()], dim=1), window)
+    return sums[:, :c] / sums[:, c:].clamp_min(_EPS)
+
+
+def _weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
+            d_refined: torch.Tensor, margin: float, occ_init: torch.Tensor | None,
+            warped_init: torch.Tensor | None, in_view_init: torch.Tensor | None, window: int,
+            x0: int = 0, width: int | None = None) -> torch.Tensor:
+    """guard_weight over the whole of the given images (columns [x0, ...) of an image
+    `width` wide)."""
+    left, right, warped_init = _luma(left), _luma(right), _luma(warped_init)
+    if warped_init is None or in_view_init is None:
+        warped_init, in_view_init = _row_warp(right, d_init, x0, width)
+    e1, v1 = photometric_error(left, warped_init), in_view_init.float()
+    warped, v2 = _row_warp(right, d_refined, x0, width)
+    e2 = photometric_error(left, warped)
+    views = _erode3(torch.cat([v1, v2], dim=1))
+    visible = 1.0 if occ_init is None else 1.0 - occ_init.float().clamp(0.0, 1.0)
+    means = window_error(torch.cat([e1, e2], dim=1), views * visible, window)
+    gain = means[:, :1] - means[:, 1:] - margin
+    weight = (gain / margin).clamp(0.0, 1.0) if margin > 0 else (gain > 0).float()
+    usable = views.amin(dim=1, keepdim=True) > 0
+    return torch.where(usable, weight, torch.zeros_like(weight))
 
 
 def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
-                 d_refined: torch.Tensor, margin: float,
+                 d_refined: torch.Tensor, margin: float, occ_init: torch.Tensor | None = None,
                  warped_init: torch.Tensor | None = None,
-                 in_view_init: torch.Tensor | None = None, window: int = WINDOW
-                 ) -> torch.Tensor:
+                 in_view_init: torch.Tensor | None = None, window: int = WINDOW,
+                 boxes: Sequence[Box] | None = None) -> torch.Tensor:
     """Phase 2's weight (B,1,H,W) in [0, 1] (the module's rule).
 
     Args:
@@ -65,19 +153,39 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
         d_init: (B,1,H,W) the upsampled phase-1 disparity (level-0 px).
         d_refined: (B,1,H,W) phase 2's disparity.
         margin: how much lower (photometric error units) phase 2's window error must be.
+        occ_init: (B,1,H,W) phase 1's occlusion probability (None: nothing occluded).
         warped_init, in_view_init: right warped by d_init and its in-view mask
             (warp_by_disparity), when the caller has them already.
         window: box side of the error means.
+        boxes: compute only inside these regions (the rest of the weight is 0), each on a
+            crop with a margin around it and the columns its matches reach, so the cost
+            follows the area refined; the values inside are those of the whole image.
     """
-    if warped_init is None or in_view_init is None:
-        e1, v1 = reconstruction_error(left, right, d_init)
-    else:
-        e1, v1 = photometric_error(left, warped_init), in_view_init.float()
-    e2, v2 = reconstruction_error(left, right, d_refined)
-    gain = window_error(e1, v1, window) - window_error(e2, v2, window) - margin
-    weight = (gain / margin).clamp(0.0, 1.0) if margin > 0 else (gain > 0).float()
-    usable = (v1 > 0) & (v2 > 0)
-    return torch.where(usable, weight, torch.zeros_like(weight))
+    if boxes is None:
+        return _weight(left, right, d_init, d_refined, margin, occ_init, warped_init,
+                       in_view_init, window)
+    h, w = left.shape[-2:]
+    halo = window // 2 + 2  # the window, the 3x3 SSIM and the 3x3 erosion
+    out = torch.zeros_like(d_init, dtype=torch.float32)
+    for y0, y1, x0, x1 in boxes:
+        ya, yb, xa, xb = max(0, y0 - halo), min(h, y1 + halo), max(0, x0 - halo), \
+            min(w, x1 + halo)
+        both = torch.cat([d_init[..., ya:yb, xa:xb], d_refined[..., ya:yb, xa:xb]], dim=1)
+        lo, hi = float(both.amin()), float(both.amax())
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            lo, hi = -w, w  # NaN or inf: every column
+        # the crop's columns: every match of [xa, xb) inside the image, with the same x frame
+        ca = max(0, min(xa, math.floor(xa - hi) - 2))
+        cb = min(w, max(xb, math.ceil(xb - lo) + 2))
+
+        def crop(x: torch.Tensor | None, ya: int = ya, yb: int = yb, ca: int = ca,
+                 cb: int = cb) -> torch.Tensor | None:
+            return None if x is None else x[..., ya:yb, ca:cb]
+
+        part = _weight(crop(left), crop(right), crop(d_init), crop(d_refined), margin,
+                       crop(occ_init), crop(warped_init), crop(in_view_init), window, ca, w)
+        out[..., y0:y1, x0:x1] = part[..., y0 - ya:y1 - ya, x0 - ca:x1 - ca]
+    return out
 
 
 def blend(weight: torch.Tensor, init: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:

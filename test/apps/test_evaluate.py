@@ -6,11 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orstereo_ros.apps.evaluate import scale_sample, sgbm_range
-from orstereo_ros.engine import BACKENDS, StereoResult
+from orstereo_ros.apps.evaluate import harm, markdown_table, scale_sample, sgbm_range
+from orstereo_ros.engine import BACKENDS, StereoResult, create_backend
+from orstereo_ros.engine.engine import default_weights_path
 from orstereo_ros.engine.sgbm import SgbmEngine
 from orstereo_ros.evaluate import main
-from orstereo_ros.training.datasets import load_scene
+from orstereo_ros.synth.render_set import render_set
+from orstereo_ros.training.datasets import StereoSample, find_scenes, load_scene
 
 DATA = Path(__file__).resolve().parents[2].parent / 'shared' / 'data'
 TEDDY = DATA / 'middlebury2003_quarter' / 'Teddy'
@@ -103,3 +105,75 @@ def test_the_fraction_of_phase_2_tiles_refined_is_reported_per_backend(tmp_path,
     table = capsys.readouterr().out
     assert '| tiles refined |' in table.splitlines()[0]
     assert '| 0.75 |' in table.split('| **mean** | half |')[1].splitlines()[0]
+
+
+def test_harm_is_the_mean_change_over_the_pixels_phase_1_has_within_1_px():
+    gt = np.array([[10.0, 10.0, 10.0, 10.0], [10.0, np.nan, 10.0, 10.0]], np.float32)
+    valid = np.isfinite(gt)
+    nonocc = valid.copy()
+    nonocc[1, 3] = False  # occluded: not counted
+    p1 = np.array([[10.5, 11.0, 12.0, 9.2], [10.0, 10.0, 10.0, 10.0]], np.float32)
+    p2 = np.array([[10.0, 11.5, 10.0, 9.0], [10.25, 10.0, 10.0, 99.0]], np.float32)
+    sample = StereoSample(np.zeros((2, 4, 3), np.uint8), np.zeros((2, 4, 3), np.uint8), gt,
+                          valid, nonocc, 'tiny', Path('tiny'), 'synth')
+    value, count = harm(p2, p1, sample)
+    # counted: (0,0) 0.5->0, (0,1) 1->1.5, (0,3) 0.8->1.0, (1,0) 0->0.25, (1,2) 0->0;
+    # (0,2) has phase-1 error 2, (1,1) no GT, (1,3) occluded
+    assert count == 5
+    assert value == pytest.approx((-0.5 + 0.5 + 0.2 + 0.25 + 0.0) / 5, abs=1e-6)
+    no_gt = StereoSample(sample.left, sample.right, None, valid, None, 'n', Path('n'), 'synth')
+    far = harm(p2, p1 + 5.0, sample)  # phase 1 never within 1 px
+    assert [np.isnan(v) and n == 0 for v, n in (harm(p2, p1, no_gt), far)] == [True, True]
+
+
+def test_the_table_gets_harm_columns_only_with_the_measure():
+    row = {'epe_noc': 1.0, 'bad2_noc': 2.0, 'epe_all': 1.5, 'bad2_all': 3.0, 'occ_iou': 0.5,
+           'tiles_refined': 1.0, 'seconds': 0.1, 'peak_memory_mb': 10.0}
+    report = {'backends': {'orstereo': {'scenes': {'a': {**row, 'harm': 0.0125,
+                                                         'harm_pixels': 40}},
+                                        'mean': {**row, 'harm': 0.0125, 'harm_pixels': 40}},
+                           'orstereo_phase1': {'scenes': {'a': row}, 'mean': row}}}
+    plain = markdown_table(report).splitlines()
+    assert plain[0].endswith('| s | peak MB |') and 'harm' not in markdown_table(report)
+    report['harm'] = {'backend': 'orstereo', 'reference': 'orstereo_phase1',
+                      'threshold_px': 1.0}
+    lines = markdown_table(report).splitlines()
+    assert lines[0].endswith('| peak MB | harm | harm px |') and lines[1] == '|' + '---|' * 12
+    assert lines[2].endswith('| 10 | 0.0125 | 40 |')
+    assert lines[4].startswith('| a | orstereo_phase1 |') and lines[4].endswith('| - | - |')
+
+
+@pytest.mark.skipif(not default_weights_path().is_file(), reason='no shipped weights')
+def test_a_run_of_both_learned_backends_reports_the_harm_per_scene_and_in_the_mean(
+        tmp_path, capsys):
+    render_set(tmp_path / 'set', 2, 64, 128, 24.0, 5, 'none', 'default', False)
+    out_json = tmp_path / 'r.json'
+    assert main([str(tmp_path / 'set'), '--backend', 'orstereo', 'orstereo_phase1',
+                 '--phase1-width', '64', '--device', 'cpu', '--json', str(out_json),
+                 '--no-progress']) == 0
+    report = json.loads(out_json.read_text())
+    assert report['harm'] == {'backend': 'orstereo', 'reference': 'orstereo_phase1',
+                              'threshold_px': 1.0}
+    two = report['backends']['orstereo']
+    values, counts = [], []
+    backends = {name: create_backend(name, phase1_width=64, device='cpu')
+                for name in ('orstereo', 'orstereo_phase1')}  # the same backends, run here
+    for path in find_scenes(tmp_path / 'set'):
+        sample = load_scene(path)
+        d = {}
+        for name, backend in backends.items():
+            backend.configure(max_disparity=sgbm_range(sample))
+            d[name] = backend.infer(sample.left, sample.right).disparity
+        value, count = harm(d['orstereo'], d['orstereo_phase1'], sample)
+        assert count > 0 and value != 0.0  # phase 2 ran (64 px phase 1 of a 128 px pair)
+        got = two['scenes'][sample.name]
+        assert (got['harm'], got['harm_pixels']) == (pytest.approx(value, abs=1e-9), count)
+        values.append(value)
+        counts.append(count)
+    assert two['mean']['harm'] == pytest.approx(np.mean(values), abs=1e-9)
+    assert two['mean']['harm_pixels'] == sum(counts)
+    assert 'harm' not in report['backends']['orstereo_phase1']['mean']
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].endswith('| harm | harm px |')
+    assert table[4].startswith('| **mean** | orstereo |') and \
+        table[4].endswith(f"| {two['mean']['harm']:.4f} | {sum(counts)} |")

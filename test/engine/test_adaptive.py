@@ -15,10 +15,11 @@ H, W, PATCH, OVERLAP = 128, 256, 64, 16
 
 @pytest.fixture(scope='module')
 def engine():
-    """The shipped weights (realistic refinements), phase 1 at half the width."""
+    """The shipped weights (realistic refinements), phase 1 at half the width; no phase-2
+    guard (its 7x7 windows are not local to a tile, and it rejects most of phase 2 here)."""
     cfg = EngineConfig(phase1_width=128, patch_size=PATCH, patch_overlap=OVERLAP,
                        phase1_iterations=2, phase2_iterations=2, patch_batch=4,
-                       max_disparity=48, device='cpu')
+                       max_disparity=48, device='cpu', phase2_guard='none')
     return StereoEngine.from_checkpoint(config=cfg)
 
 

@@ -31,8 +31,8 @@ def test_engine_parameters_are_the_engine_settings_with_their_defaults():
     assert P.ENGINE_PARAMS == ('weights', 'device', 'precision', 'runtime', 'onnx_dir',
                                'phase1_width', 'patch_size', 'patch_overlap',
                                'phase1_iterations', 'phase2_iterations', 'patch_batch',
-                               'phase2_tiles', 'phase2_fraction', 'initializer',
-                               'max_disparity')
+                               'phase2_tiles', 'phase2_fraction', 'phase2_guard',
+                               'phase2_guard_margin', 'initializer', 'max_disparity')
     assert P.engine_config({s.name: s.default for s in P.PARAMS}) == cfg
     for name in P.ENGINE_PARAMS:
         assert P.SPECS[name].default == getattr(cfg, name), name
