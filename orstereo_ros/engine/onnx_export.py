@@ -9,7 +9,6 @@ Imports no ROS; onnx and onnxscript are imported when a model is exported or rea
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import warnings
@@ -26,7 +25,7 @@ from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.engine import WEIGHTS_DIR, phase1_shape
 from orstereo_ros.engine.runners import Phase1Graph, RefineGraph
 from orstereo_ros.errors import BackendError, ConfigError
-from orstereo_ros.model.checkpoint import load_checkpoint
+from orstereo_ros.model.checkpoint import file_sha256, load_checkpoint
 from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
 from orstereo_ros.model.warp import resize_disparity, warp_by_disparity
 
@@ -57,11 +56,7 @@ _DIM_NAMES = {'batch': 'batch', f'{SIZE_MULTIPLE}*h32': 'height',
 
 def weights_sha256(path: str | Path) -> str:
     """Hex sha256 of a weights file (what an export records and the runner compares)."""
-    digest = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for block in iter(lambda: f.read(1 << 20), b''):
-            digest.update(block)
-    return digest.hexdigest()
+    return file_sha256(path)
 
 
 def phase1_size(height: int, width: int, phase1_width: int) -> tuple[int, int]:

@@ -5,6 +5,7 @@ safetensors never executes pickled code; the config travels as JSON in the file'
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,15 @@ from orstereo_ros.model.orstereo import ORStereo
 
 FORMAT_VERSION = 1
 FORMAT_NAME = 'orstereo-checkpoint'
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file (a checkpoint's identity in provenance and ONNX exports)."""
+    digest = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for block in iter(lambda: f.read(1 << 20), b''):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def save_checkpoint(path: str | Path, model: ORStereo, info: dict[str, Any] | None = None

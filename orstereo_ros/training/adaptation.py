@@ -51,7 +51,7 @@ from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.engine import StereoEngine, phase1_shape, resolve_device
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.errors import CheckpointError, ConfigError, InputError, OrstereoError
-from orstereo_ros.model.checkpoint import load_checkpoint, save_checkpoint
+from orstereo_ros.model.checkpoint import file_sha256, load_checkpoint, save_checkpoint
 from orstereo_ros.model.orstereo import SIZE_MULTIPLE, ORStereo
 from orstereo_ros.model.photometric import reconstruction_error
 from orstereo_ros.training.data import (
@@ -339,15 +339,6 @@ def merit(start: dict[str, float], result: dict[str, float]) -> float:
     start. The guard's choice among the scored checkpoints that pass it."""
     keys = [k for k in start if k.startswith('held-out')] or list(start)
     return float(np.mean([result[k] / start[k] - 1 for k in keys]))
-
-
-def file_sha256(path: str | Path) -> str:
-    """Hex SHA-256 of a file."""
-    digest = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for block in iter(lambda: f.read(1 << 20), b''):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _signature(names: Sequence[str], cfg: AdaptConfig, start_sha: str) -> str:
