@@ -77,7 +77,7 @@ HOLD_OUT_MIN_FRAMES = 12  # more frames than this: whole frames are held back
 HOLD_OUT_EVERY = 6  # ... every 6th of them
 HOLD_OUT_BAND = 0.2  # else the bottom fifth of each frame's rows
 MAX_HELD_OUT = 6  # pairs the guard scores (the first of the held-back ones, evenly)
-RENDERED_FULL_SHARE = 2 / 3  # rendered steps in phase-1 mode (the rest refine)
+RENDERED_FULL_SHARE = 0.8  # rendered steps in phase-1 mode (the rest refine)
 RENDERED_SEED = 700_000_000  # rendered training pool (validation uses data.VALIDATION_SEED)
 MIN_PHASE2_WIDTH = 192  # narrower frames get no phase-2 view
 
@@ -90,10 +90,10 @@ class AdaptationRejected(OrstereoError):
 class AdaptMix:
     """Shares of the four step kinds (normalised to sum 1)."""
 
-    phase1: float = 0.3  # the network alone on the phase-1 view (+ mirror)
-    refine: float = 0.2  # refine SGBM on the phase-1 view (the default pipeline)
+    phase1: float = 0.25  # the network alone on the phase-1 view (+ mirror)
+    refine: float = 0.15  # refine SGBM on the phase-1 view (the default pipeline)
     phase2: float = 0.2  # refine the upsampled phase 1 on the full-resolution view
-    rendered: float = 0.3  # rendered pairs with GT (2/3 phase 1, 1/3 refine)
+    rendered: float = 0.4  # rendered pairs with GT (RENDERED_FULL_SHARE in phase-1 mode)
 
     def kinds(self) -> tuple[tuple[str, ...], np.ndarray]:
         """(names, probabilities)."""
@@ -125,7 +125,7 @@ class AdaptConfig:
     validation_pairs: int = 8  # rendered validation pairs the guard scores
     tolerance: float = 0.02  # the guard: at most this much worse on any score
     checkpoint_minutes: float = 3.0
-    score_minutes: float = 6.0  # the guard scores the weights this often (0: at the end only)
+    score_minutes: float = 3.0  # the guard scores the weights this often (0: at the end only)
     threads: int = 2
     device: str = 'auto'  # torch device (auto: cuda when available)
     seed: int = 0

@@ -52,7 +52,7 @@ def test_train_logs_every_step_and_resumes_from_the_checkpoint(tmp_path):
     assert load_checkpoint(tmp_path / 'last.safetensors')[1]['step'] == 5
 
 
-def test_resuming_appends_in_the_columns_of_an_older_log(tmp_path):
+def test_resuming_an_older_log_adds_its_missing_columns_at_the_end(tmp_path):
     Trainer(_cfg(tmp_path, 1)).run()
     log = tmp_path / 'log.csv'
     lines = log.read_text().splitlines()
@@ -66,8 +66,10 @@ def test_resuming_appends_in_the_columns_of_an_older_log(tmp_path):
     with log.open() as f:
         reader = csv.reader(f)
         header = next(reader)
-        widths = {len(r) for r in reader}
-    assert header == old and widths == {len(old)}
+        table = list(reader)
+    assert header == old + ['gate'] and {len(r) for r in table} == {len(header)}
+    assert table[0][:len(old)] == [rows[0][c] for c in old] and table[0][-1] == ''
+    assert [r[0] for r in table] == ['1', '2']
 
 
 def test_lr_warms_up_then_decays_to_five_percent():
