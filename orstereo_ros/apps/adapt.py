@@ -25,6 +25,7 @@ os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')  # as train: before torch lo
 import argparse  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
+from dataclasses import asdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -40,6 +41,7 @@ from orstereo_ros.training.adaptation import (  # noqa: E402
     AdaptConfig,
     AdaptMix,
 )
+from orstereo_ros.training.self_supervised import SelfSupervisedWeights  # noqa: E402
 
 Frame = tuple[str, np.ndarray, np.ndarray]
 
@@ -89,6 +91,30 @@ def load_frames(bags: Sequence[Path], scenes: Sequence[Path], frames_per_bag: in
     return frames
 
 
+def loss_weights(changes: Sequence[str]) -> SelfSupervisedWeights:
+    """SelfSupervisedWeights with `NAME=VALUE` changes applied.
+
+    Raises:
+        OrstereoError: a change is malformed, names no weight, or has a bad value.
+    """
+    values: dict[str, float] = {}
+    known = asdict(SelfSupervisedWeights())
+    for change in changes:
+        name, sep, text = change.partition('=')
+        name = name.strip().replace('-', '_')
+        if not sep or name not in known:
+            raise OrstereoError(f'--loss-weight {change!r}: expected NAME=VALUE with NAME one '
+                                f'of {", ".join(known)}')
+        try:
+            values[name] = float(text)
+        except ValueError:
+            raise OrstereoError(f'--loss-weight {change!r}: {text!r} is not a number') from None
+    try:
+        return SelfSupervisedWeights(**{**known, **values})
+    except ValueError as err:
+        raise OrstereoError(f'--loss-weight: {err}') from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     d = AdaptConfig()
     p = argparse.ArgumentParser(prog='adapt', description=__doc__.split('\n\n')[0],
@@ -128,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--threads', type=int, default=d.threads)
     p.add_argument('--device', default=d.device, help='torch device: auto, cpu, cuda, cuda:N')
     p.add_argument('--seed', type=int, default=d.seed)
+    p.add_argument('--loss-weight', action='append', default=[], metavar='NAME=VALUE',
+                   help='change one self-supervised weight or threshold (repeatable); '
+                        'names and defaults: ' + ', '.join(
+                            f'{k}={v:g}' for k, v in asdict(d.weights).items()))
     return p
 
 
@@ -148,7 +178,8 @@ def run_cli(args: argparse.Namespace) -> int:
                           validation_pairs=args.validation_pairs,
                           score_minutes=args.score_minutes,
                           rendered_pool=args.rendered_pool,
-                          threads=args.threads, device=args.device, seed=args.seed)
+                          threads=args.threads, device=args.device, seed=args.seed,
+                          weights=loss_weights(args.loss_weight))
         EngineConfig(phase1_width=args.phase1_width, max_disparity=args.max_disparity)
         bags, scenes = collect_inputs(args.inputs)
         frames = load_frames(bags, scenes, args.frames_per_bag, args.max_frames)

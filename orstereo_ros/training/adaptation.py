@@ -306,6 +306,31 @@ def held_out_score(model: ORStereo, pairs: Sequence[tuple[str, np.ndarray, np.nd
     return float(np.mean(scores))
 
 
+@torch.no_grad()
+def held_out_proxy_distance(model: ORStereo,
+                            pairs: Sequence[tuple[str, np.ndarray, np.ndarray]],
+                            cfg: AdaptConfig) -> float:
+    """Mean |D - SGBM| (px, at full resolution) of the network alone on the held-back pairs,
+    over SGBM's confident matches (training.real_pairs.proxy_labels on the phase-1 view,
+    scaled up): a second no-GT score, beside the photometric one (lower is better)."""
+    engine = StereoEngine(model, EngineConfig(device=cfg.device, initializer='network',
+                                              phase1_width=cfg.phase1_width,
+                                              max_disparity=cfg.max_disparity,
+                                              two_phase=False), name='orstereo_phase1')
+    distances = []
+    for _, left, right in pairs:
+        size1 = phase1_shape(left.shape[0], left.shape[1], cfg.phase1_width)
+        small_l, small_r = _resize(left, size1), _resize(right, size1)
+        proxy, labelled = proxy_labels(small_l, small_r, label_range(size1[1]))
+        if not labelled.any():
+            continue
+        scale = left.shape[1] / size1[1]
+        disparity = _resize(np.nan_to_num(engine.infer(left, right).disparity), size1) / scale
+        distances.append(float(np.abs(disparity - proxy)[labelled].mean() * scale))
+    model.train()
+    return float(np.mean(distances)) if distances else float('nan')
+
+
 def guard_scores(model: ORStereo, held_out: Sequence[tuple[str, np.ndarray, np.ndarray]],
                  validation: list[dict[str, torch.Tensor]], cfg: AdaptConfig
                  ) -> dict[str, float]:
@@ -317,6 +342,9 @@ def guard_scores(model: ORStereo, held_out: Sequence[tuple[str, np.ndarray, np.n
         scores['held-out-photometric-pipeline'] = held_out_score(model, held_out, cfg, 'sgbm')
         scores['held-out-photometric-network'] = held_out_score(model, held_out, cfg,
                                                                 'network')
+        proxy = held_out_proxy_distance(model, held_out, cfg)
+        if math.isfinite(proxy):
+            scores['held-out-proxy-network'] = proxy
     return scores
 
 

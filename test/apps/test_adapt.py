@@ -83,7 +83,8 @@ def test_a_passing_result_carries_its_provenance_and_resumes(tmp_path, pair, cap
     write(tmp_path / 'scene' / 'left.png', pair[0])
     write(tmp_path / 'scene' / 'right.png', pair[1])
     out = tmp_path / 'adapted.safetensors'
-    args = [str(tmp_path / 'scene'), '--out', str(out), '--lr', '1e-9', *FAST]
+    args = [str(tmp_path / 'scene'), '--out', str(out), '--lr', '1e-9',
+            '--loss-weight', 'proxy=0.5', *FAST]
     assert main([*args, '--max-steps', '1']) == 0
     _, _, info = read_checkpoint(out)
     adapted = info['adapted']
@@ -91,7 +92,10 @@ def test_a_passing_result_carries_its_provenance_and_resumes(tmp_path, pair, cap
     assert adapted['held_out'] == ['scene (rows 102-128)'] and adapted['held_out_kind'] == 'bands'
     assert set(adapted['start_scores']) == {'rendered-full-epe', 'rendered-refine-epe',
                                             'held-out-photometric-pipeline',
-                                            'held-out-photometric-network'}
+                                            'held-out-photometric-network',
+                                            'held-out-proxy-network'}
+    assert adapted['start_scores']['held-out-proxy-network'] > 0
+    assert adapted['config']['weights']['proxy'] == 0.5
     assert info['step'] > 0  # the start's own training record is kept
     # an existing --out needs --overwrite
     assert main([*args, '--max-steps', '2']) == 2
@@ -110,3 +114,15 @@ def test_a_passing_result_carries_its_provenance_and_resumes(tmp_path, pair, cap
     # other settings do not resume that state
     assert main([*args, '--max-steps', '3', '--overwrite', '--lr', '1e-8']) == 2
     assert 'other inputs, settings or start weights' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('change, message', [
+    ('proxy', 'expected NAME=VALUE'), ('nonsense=1', 'expected NAME=VALUE'),
+    ('proxy=a lot', 'is not a number'), ('smoothness=-1', 'must be >= 0')])
+def test_a_bad_loss_weight_is_a_clear_error(tmp_path, pair, capsys, change, message):
+    write(tmp_path / 'scene' / 'left.png', pair[0])
+    write(tmp_path / 'scene' / 'right.png', pair[1])
+    out = tmp_path / 'adapted.safetensors'
+    assert main([str(tmp_path / 'scene'), '--out', str(out), '--max-steps', '1',
+                 '--loss-weight', change, *FAST]) == 2
+    assert message in capsys.readouterr().err and not out.exists()
