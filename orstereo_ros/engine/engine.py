@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from orstereo_ros.engine.adaptive import confidence_map, select_tiles, tile_scores
+from orstereo_ros.engine.adaptive import confidence_map, select_tiles, tile_means
 from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.feeds import phase1_shape
 from orstereo_ros.engine.guard import blend, guard_weight
@@ -225,8 +225,8 @@ class StereoEngine:
         host = to_rgb_float(left), to_rgb_float(right)
         lt, rt = (torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
                   .to(self.device) for x in host)
-        disp, occ, update, timings, tiles = self.infer_parts(lt, rt, host)
-        conf = self._confidence(lt, rt, disp, occ, update)
+        disp, occ, update, timings, tiles, known = self._infer_parts(lt, rt, host)
+        conf = self._confidence(lt, rt, disp, occ, update, known)
         out_d = disp[0, 0].float().cpu().numpy()
         out_o = occ[0, 0].float().cpu().numpy()
         out_c = conf[0, 0].float().cpu().numpy()
@@ -236,11 +236,19 @@ class StereoEngine:
 
     @torch.inference_mode()
     def _confidence(self, left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor,
-                    occ: torch.Tensor, update: torch.Tensor) -> torch.Tensor:
+                    occ: torch.Tensor, update: torch.Tensor, known: _Known | None = None
+                    ) -> torch.Tensor:
         """(1,1,H,W) confidence in [0, 1] (engine.confidence): (1 - occlusion probability)
         x exp(-|last RRU update| / s_u) x exp(-photometric residual / s_p), 0 where the
         match falls outside the right image. The residual is the 5x5 mean of
-        |left - right warped by the final disparity| (channel mean)."""
+        |left - right warped by the final disparity| (channel mean).
+
+        `known`: the same map of the upsampled phase 1 (adaptive phase 2's tile scores) and
+        the tiles refined; outside them (and the residual's 2 px beyond) disp, occ and update
+        are phase 1's, so only the refined tiles are computed again, with the same values as
+        over the whole image (_confidence_in)."""
+        if known is not None:
+            return _confidence_in(known, left, right, disp, occ, update)
         warped, in_view = warp_by_disparity(right, disp)
         return confidence_map(left, warped, in_view, occ, update)
 
@@ -265,6 +273,14 @@ class StereoEngine:
         phase-2 tiles refined out of all (None without phase 2). `host`: the same pair as
         (H, W, 3) float arrays, for the sgbm initializer (else it downloads the phase-1
         pair)."""
+        return self._infer_parts(left, right, host)[:5]
+
+    @torch.inference_mode()
+    def _infer_parts(self, left: torch.Tensor, right: torch.Tensor,
+                     host: tuple[np.ndarray, np.ndarray] | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float],
+                                tuple[int, int] | None, _Known | None]:
+        """infer_parts, plus what adaptive phase 2 knows of the confidence (or None)."""
         cfg = self.config
         h, w = left.shape[-2:]
         timings: dict[str, float] = {}
@@ -273,18 +289,18 @@ class StereoEngine:
         self._sync()
         timings['phase1'] = time.perf_counter() - t
         if d1.shape[-1] == w:
-            return d1, o1, u1, timings, None
+            return d1, o1, u1, timings, None, None
         t = time.perf_counter()
         d_up, o_up, u_up = upsample_phase1(d1, o1, u1, (h, w))
         if not cfg.two_phase:
             self._sync()
             timings['upsample'] = time.perf_counter() - t
-            return d_up, o_up, u_up, timings, None
-        disp, occ, update, tiles = self._refine_tiled(left, right, d_up, o_up, u_up,
-                                                      cfg.phase2_iterations, timings)
+            return d_up, o_up, u_up, timings, None, None
+        disp, occ, update, tiles, known = self._refine_tiled(left, right, d_up, o_up, u_up,
+                                                             cfg.phase2_iterations, timings)
         self._sync()
         timings['phase2'] = time.perf_counter() - t
-        return disp, occ, update, timings, tiles
+        return disp, occ, update, timings, tiles, known
 
     @torch.inference_mode()
     def run_phase1(self, left: torch.Tensor, right: torch.Tensor,
@@ -363,35 +379,39 @@ class StereoEngine:
     def _refine_tiled(self, left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
                       o_init: torch.Tensor, u_init: torch.Tensor, iters: int,
                       timings: dict[str, float] | None = None
-                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[int, int]]:
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[int, int],
+                                 _Known | None]:
         """Phase 2: warp right by d_init, then per-patch RRU + NLR from zero residual, blended,
         then the phase2_guard (engine.guard) between the result and d_init / u_init.
 
         With phase2_tiles 'adaptive' only the phase2_fraction of tiles that engine.adaptive
         picks are refined; the others are d_init / o_init / u_init (the upsampled phase 1),
         blended with the same tile weights. Returns disparity, occlusion probability, the last
-        RRU update (full-res px), and (tiles refined, tiles); timings['phase2_guard'] gets
-        the guard's seconds (part of phase 2's)."""
+        RRU update (full-res px), (tiles refined, tiles) and, for adaptive phase 2, the
+        confidence of the upsampled phase 1 with the tiles refined (_Known; else None);
+        timings['phase2_guard'] gets the guard's seconds (part of phase 2's)."""
         cfg = self.config
         h, w = left.shape[-2:]
         warped, in_view = warp_by_disparity(right, d_init)
         plan = TilePlan(h, w, cfg.patch_size, cfg.patch_overlap)
         n = len(plan)
+        known = None
         if cfg.phase2_tiles == 'adaptive':
-            chosen = select_tiles(tile_scores(plan, left, warped, in_view, o_init, u_init),
-                                  cfg.phase2_fraction)
+            # engine.adaptive.tile_scores, with its confidence map kept for _confidence
+            conf = confidence_map(left, warped, in_view, o_init, u_init)
+            chosen = select_tiles(tile_means(plan, conf), cfg.phase2_fraction)
+            known = _Known(conf, ())
         else:
             chosen = list(range(n))
         if not chosen:
-            return d_init, o_init, u_init, (0, n)
+            return d_init, o_init, u_init, (0, n), known
         boxes = None  # the guard's regions: all of the image, or the tiles refined
         if h <= cfg.patch_size and w <= cfg.patch_size:
             d, o, u = self._refine_whole(left, warped, d_init, o_init, iters)
             tiles = (1, 1)
         else:
-            blend_d = plan.blender(1, self.device)
-            blend_o = plan.blender(1, self.device)
-            blend_u = plan.blender(1, self.device)
+            # disparity, occlusion and update blended together (the same weights per channel)
+            blender = plan.blender(3, self.device)
             # A runner with one shape per graph (fixed_batch: TensorRT, static models) gets
             # the last batch padded to patch_batch with copies of its last patch, whose
             # outputs are dropped (engine.feeds).
@@ -403,28 +423,91 @@ class StereoEngine:
                                              plan.split(d_init, fed), plan.split(o_init, fed),
                                              iters)
                 k = len(idx)
-                blend_d.add(d[:k], idx)
-                blend_o.add(o[:k], idx)
-                blend_u.add(u[:k], idx)
+                blender.add(torch.cat([d[:k], o[:k], u[:k]], dim=1), idx)
             fill = len(chosen) < n
-            d = blend_d.result(fill=d_init if fill else None)
-            o = blend_o.result(fill=o_init if fill else None)
-            u = blend_u.result(fill=u_init if fill else None)
+            dou = blender.result(fill=torch.cat([d_init, o_init, u_init], dim=1)
+                                 if fill else None)
+            d, o, u = dou[:, :1], dou[:, 1:2], dou[:, 2:]
             tiles = (len(chosen), n)
             if fill:
                 p = cfg.patch_size
                 boxes = [(y, min(y + p, h), x, min(x + p, w))
                          for y, x in (plan.origins[i] for i in chosen)]
+        # where phase 2 may differ from phase 1: the tiles refined (None: anywhere)
+        known = known._replace(boxes=tuple(boxes)) if known is not None and boxes else None
         if cfg.phase2_guard == 'photometric':
             self._sync()
             t = time.perf_counter()
             weight = guard_weight(left, right, d_init, d, cfg.phase2_guard_margin, o_init,
                                   warped_init=warped, in_view_init=in_view, boxes=boxes)
-            d, u = blend(weight, d_init, d), blend(weight, u_init, u)
+            if boxes is None:
+                d, u = blend(weight, d_init, d), blend(weight, u_init, u)
+            else:  # the weight is 0 outside the boxes, where d, u are d_init, u_init
+                d, u = _blend_in(boxes, weight, d_init, d), _blend_in(boxes, weight, u_init, u)
             self._sync()
             if timings is not None:
                 timings['phase2_guard'] = time.perf_counter() - t
-        return d, o, u, tiles
+        return d, o, u, tiles, known
+
+
+class _Known(NamedTuple):
+    """The confidence map (1,1,H,W) of the upsampled phase 1 and the regions (y0, y1, x0, x1)
+    outside which the final disparity, occlusion and update are phase 1's."""
+
+    confidence: torch.Tensor
+    boxes: tuple[tuple[int, int, int, int], ...]
+
+
+_RESIDUAL_HALO = 2  # the 5x5 window of confidence_map's photometric residual
+
+
+def _confidence_in(known: _Known, left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor,
+                   occ: torch.Tensor, update: torch.Tensor) -> torch.Tensor:
+    """confidence_map of the final maps: known.confidence, computed again over each box and
+    the residual's window beyond it. Each box is warped against the whole right image with
+    the sample coordinates of the whole image (warp_by_disparity's arithmetic), on a crop
+    with one more window of margin, so the values are those of the whole image."""
+    h, w = disp.shape[-2:]
+    out = known.confidence.clone()
+    k = _RESIDUAL_HALO
+    for y0, y1, x0, x1 in known.boxes:
+        # kept: the box + k (its pixels' residual windows reach the box); computed: + 2k
+        ka, kb, la, lb = max(0, y0 - k), min(h, y1 + k), max(0, x0 - k), min(w, x1 + k)
+        ya, yb, xa, xb = max(0, ka - k), min(h, kb + k), max(0, la - k), min(w, lb + k)
+        box = (..., slice(ya, yb), slice(xa, xb))
+        warped, in_view = _warp_crop(right, disp[box], ya, xa)
+        part = confidence_map(left[box], warped, in_view, occ[box], update[box])
+        out[..., ka:kb, la:lb] = part[..., ka - ya:kb - ya, la - xa:lb - xa]
+    return out
+
+
+def _warp_crop(right: torch.Tensor, disp: torch.Tensor, y0: int, x0: int
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """warp_by_disparity(right, full disparity) at the crop `disp` (1,1,h,w) whose top-left
+    pixel is (y0, x0) of the image: the same grid values, the whole right image sampled."""
+    _, _, h, w = right.shape
+    disp = disp.float()
+    hc, wc = disp.shape[-2:]
+    xs = torch.arange(x0, x0 + wc, device=right.device, dtype=disp.dtype).view(1, 1, 1, wc)
+    ys = torch.arange(y0, y0 + hc, device=right.device, dtype=disp.dtype).view(1, 1, hc, 1)
+    u = xs - disp
+    gx = 2.0 * u / max(w - 1, 1) - 1.0
+    gy = (2.0 * ys / max(h - 1, 1) - 1.0).expand_as(gx)
+    grid = torch.cat([gx, gy], dim=1).permute(0, 2, 3, 1)
+    warped = F.grid_sample(right.float(), grid, mode='bilinear', padding_mode='zeros',
+                           align_corners=True).to(right.dtype)
+    return warped, ((u >= 0) & (u <= w - 1)).to(right.dtype)
+
+
+def _blend_in(boxes: list[tuple[int, int, int, int]], weight: torch.Tensor, init: torch.Tensor,
+              refined: torch.Tensor) -> torch.Tensor:
+    """guard.blend(weight, init, refined) where the weight is 0 and refined is init outside
+    `boxes`: init there, the blend inside (overlapping boxes write the same values)."""
+    out = init.float().clone()
+    for y0, y1, x0, x1 in boxes:
+        box = (..., slice(y0, y1), slice(x0, x1))
+        out[box] = blend(weight[box], init[box], refined[box])
+    return out
 
 
 def upsample_phase1(disp: torch.Tensor, occ: torch.Tensor, update: torch.Tensor,

@@ -54,7 +54,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-from orstereo_ros.model.photometric import photometric_error
+from orstereo_ros.model.photometric import _C1, _C2, SSIM_ALPHA, _pool3
 
 __all__ = ['WINDOW', 'Box', 'blend', 'guard_weight', 'window_error']
 
@@ -75,23 +75,26 @@ def _luma(rgb: torch.Tensor | None) -> torch.Tensor | None:
     return (_LUMA[0] * r + _LUMA[1] * g + _LUMA[2] * b)[:, None]
 
 
-def _row_warp(right: torch.Tensor, disp: torch.Tensor, x0: int = 0, width: int | None = None
-              ) -> tuple[torch.Tensor, torch.Tensor]:
-    """warp_by_disparity of the columns [x0, x0 + w) of an image `width` wide (default: w):
-    right sampled at x - d on each row (linear), zero and out of view where x - d leaves the
-    image (or the crop). The sample positions are computed in the image's own column frame,
-    so a crop gives exactly the values of the whole image (grid_sample's normalised
-    coordinates move with the crop's size by ~1e-4 px, which the margin's 1 / m ramp would
-    turn into weight differences of ~1e-3)."""
-    b, c, h, w = right.shape
+def _row_warp(right: torch.Tensor, disp: torch.Tensor, x0: int = 0, width: int | None = None,
+              rx0: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """warp_by_disparity of the columns [x0, x0 + w) of an image `width` wide (default: w,
+    disp's width): right sampled at x - d on each row (linear), zero and out of view where
+    x - d leaves the image or `right`, a crop of the right image whose columns start at `rx0`
+    (default x0: the same columns as disp). The sample positions are computed in the image's
+    own column frame, so a crop gives exactly the values of the whole image (grid_sample's
+    normalised coordinates move with the crop's size by ~1e-4 px, which the margin's 1 / m
+    ramp would turn into weight differences of ~1e-3)."""
+    b, c, h, rw = right.shape
+    w = disp.shape[-1]
     width = w if width is None else width
+    rx0 = x0 if rx0 is None else rx0
     cols = torch.arange(x0, x0 + w, device=disp.device, dtype=disp.dtype).view(1, 1, 1, w)
     u = cols - disp
-    in_view = (u >= 0) & (u <= width - 1) & (u >= x0) & (u <= x0 + w - 1)
+    in_view = (u >= 0) & (u <= width - 1) & (u >= rx0) & (u <= rx0 + rw - 1)
     u0 = torch.floor(u)
     frac = torch.where(in_view, u - u0, torch.zeros_like(u)).to(right.dtype)
-    i0 = torch.where(in_view, u0 - x0, torch.zeros_like(u0)).long()
-    i1 = (i0 + 1).clamp(max=w - 1)
+    i0 = torch.where(in_view, u0 - rx0, torch.zeros_like(u0)).long()
+    i1 = (i0 + 1).clamp(max=rw - 1)
     g0 = right.gather(3, i0.expand(b, c, h, w))
     g1 = right.gather(3, i1.expand(b, c, h, w))
     warped = torch.where(in_view, g0 + frac * (g1 - g0), torch.zeros_like(g0))
@@ -120,21 +123,39 @@ def window_error(error: torch.Tensor, weight: torch.Tensor, window: int = WINDOW
     return sums[:, :c] / sums[:, c:].clamp_min(_EPS)
 
 
+def _errors(left: torch.Tensor, warped_init: torch.Tensor, warped: torch.Tensor
+            ) -> torch.Tensor:
+    """(B,1,H,W) luminances -> (B,2,H,W): photometric_error(left, warped_init) and
+    photometric_error(left, warped), with the same arithmetic (model.photometric), the left
+    image's SSIM statistics computed once for both."""
+    x = left.float()
+    y = torch.cat([warped_init.float(), warped.float()], dim=1)
+    mu_x, mu_y = _pool3(x), _pool3(y)
+    sigma_x = _pool3(x * x) - mu_x ** 2
+    sigma_y = _pool3(y * y) - mu_y ** 2
+    sigma_xy = _pool3(x * y) - mu_x * mu_y
+    num = (2 * mu_x * mu_y + _C1) * (2 * sigma_xy + _C2)
+    den = (mu_x ** 2 + mu_y ** 2 + _C1) * (sigma_x + sigma_y + _C2)
+    ssim = ((1 - num / den) / 2).clamp(0.0, 1.0)
+    l1 = (x - y).abs()
+    return SSIM_ALPHA * ssim + (1 - SSIM_ALPHA) * l1
+
+
 def _weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
             d_refined: torch.Tensor, margin: float, occ_init: torch.Tensor | None,
             warped_init: torch.Tensor | None, in_view_init: torch.Tensor | None, window: int,
-            x0: int = 0, width: int | None = None) -> torch.Tensor:
+            x0: int = 0, width: int | None = None, rx0: int | None = None) -> torch.Tensor:
     """guard_weight over the whole of the given images (columns [x0, ...) of an image
-    `width` wide)."""
+    `width` wide; `right`'s columns start at rx0, default x0)."""
     left, right, warped_init = _luma(left), _luma(right), _luma(warped_init)
     if warped_init is None or in_view_init is None:
-        warped_init, in_view_init = _row_warp(right, d_init, x0, width)
-    e1, v1 = photometric_error(left, warped_init), in_view_init.float()
-    warped, v2 = _row_warp(right, d_refined, x0, width)
-    e2 = photometric_error(left, warped)
+        warped_init, in_view_init = _row_warp(right, d_init, x0, width, rx0)
+    v1 = in_view_init.float()
+    warped, v2 = _row_warp(right, d_refined, x0, width, rx0)
+    errors = _errors(left, warped_init, warped)
     views = _erode3(torch.cat([v1, v2], dim=1))
     visible = 1.0 if occ_init is None else 1.0 - occ_init.float().clamp(0.0, 1.0)
-    means = window_error(torch.cat([e1, e2], dim=1), views * visible, window)
+    means = window_error(errors, views * visible, window)
     gain = means[:, :1] - means[:, 1:] - margin
     weight = (gain / margin).clamp(0.0, 1.0) if margin > 0 else (gain > 0).float()
     usable = views.amin(dim=1, keepdim=True) > 0
@@ -174,17 +195,19 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
         lo, hi = float(both.amin()), float(both.amax())
         if not (math.isfinite(lo) and math.isfinite(hi)):
             lo, hi = -w, w  # NaN or inf: every column
-        # the crop's columns: every match of [xa, xb) inside the image, with the same x frame
+        # the right image's columns: every match of [xa, xb) inside the image, in the
+        # image's x frame; the other maps need only [xa, xb)
         ca = max(0, min(xa, math.floor(xa - hi) - 2))
         cb = min(w, max(xb, math.ceil(xb - lo) + 2))
 
-        def crop(x: torch.Tensor | None, ya: int = ya, yb: int = yb, ca: int = ca,
-                 cb: int = cb) -> torch.Tensor | None:
-            return None if x is None else x[..., ya:yb, ca:cb]
+        def crop(x: torch.Tensor | None, ya: int = ya, yb: int = yb, xa: int = xa,
+                 xb: int = xb) -> torch.Tensor | None:
+            return None if x is None else x[..., ya:yb, xa:xb]
 
-        part = _weight(crop(left), crop(right), crop(d_init), crop(d_refined), margin,
-                       crop(occ_init), crop(warped_init), crop(in_view_init), window, ca, w)
-        out[..., y0:y1, x0:x1] = part[..., y0 - ya:y1 - ya, x0 - ca:x1 - ca]
+        part = _weight(crop(left), right[..., ya:yb, ca:cb], crop(d_init), crop(d_refined),
+                       margin, crop(occ_init), crop(warped_init), crop(in_view_init), window,
+                       xa, w, ca)
+        out[..., y0:y1, x0:x1] = part[..., y0 - ya:y1 - ya, x0 - xa:x1 - xa]
     return out
 
 

@@ -109,6 +109,7 @@ class TileBlender:
         self.sum = torch.zeros(1, channels, ph, pw, device=device)
         self.norm = torch.zeros(1, 1, ph, pw, device=device)
         self.w = plan.weight(device)
+        self.added: list[int] = []  # tile indices added, in order (repeats kept)
 
     def add(self, tiles: torch.Tensor, indices: list[int]) -> None:
         """tiles: (N, C, patch, patch) for the given tile indices."""
@@ -118,6 +119,19 @@ class TileBlender:
             y, x = origins[i]
             self.sum[0, :, y:y + p, x:x + p] += tile.float() * self.w
             self.norm[0, :, y:y + p, x:x + p] += self.w
+        self.added.extend(indices)
+
+    def _coverage(self, y: int, x: int) -> torch.Tensor:
+        """(1, 1, patch, patch): coverage() over the tile at (y, x) only, the same sums in the
+        same order (the tiles that overlap it, in plan order)."""
+        p = self.plan.patch
+        total = torch.zeros(1, 1, p, p, device=self.norm.device)
+        for ty, tx in self.plan.origins:
+            ya, yb, xa, xb = max(y, ty), min(y, ty) + p, max(x, tx), min(x, tx) + p
+            if ya < yb and xa < xb:
+                total[0, 0, ya - y:yb - y, xa - x:xb - x] += \
+                    self.w[ya - ty:yb - ty, xa - tx:xb - tx]
+        return total
 
     def result(self, fill: torch.Tensor | None = None) -> torch.Tensor:
         """The blended image (1, C, H, W).
@@ -126,15 +140,22 @@ class TileBlender:
             fill: (1, C, H, W) or None. The tiles that were not added count as tiles of
                 `fill`, with the same weights, so a seam between an added tile and a filled
                 one is tapered like any other; pixels that no added tile covers are `fill`
-                exactly.
+                exactly (computed over the added tiles only: the rest is a copy of fill).
         """
         if fill is None:
             out = self.sum / self.norm.clamp_min(1e-12)
         else:
             fill = self.plan.pad(fill).float()
-            total = self.plan.coverage(self.norm.device)
-            rest = (total - self.norm).clamp_min(0.0)
-            out = torch.where(self.norm > 0, (self.sum + fill * rest) / total, fill)
+            out = fill.clone()
+            p = self.plan.patch
+            origins = self.plan.origins
+            for i in dict.fromkeys(self.added):
+                y, x = origins[i]
+                box = (..., slice(y, y + p), slice(x, x + p))
+                norm, part = self.norm[box], fill[box]
+                total = self._coverage(y, x)
+                rest = (total - norm).clamp_min(0.0)
+                out[box] = torch.where(norm > 0, (self.sum[box] + part * rest) / total, part)
         return out[:, :, :self.plan.height, :self.plan.width]
 
 

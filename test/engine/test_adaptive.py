@@ -132,3 +132,21 @@ def test_a_seam_between_picked_and_unpicked_tiles_is_tapered(engine, pair, runs)
         steps = np.abs(np.diff(correction, axis=axis))
         in_band, in_core = (np.delete(m, 0, axis) & np.delete(m, -1, axis) for m in (band, core))
         assert steps[in_band].max() <= steps[in_core].max()  # measured 0.12 / 0.21, 0.07 / 0.15
+
+
+def test_the_confidence_recomputed_on_the_refined_tiles_only_is_the_whole_image_one(engine, pair):
+    """_confidence with what adaptive phase 2 knows (phase 1's map, the tiles refined) gives
+    exactly the map computed over the whole image."""
+    lt, rt = (torch.from_numpy(x.astype(np.float32).transpose(2, 0, 1) / 255.0)[None]
+              for x in (pair.left, pair.right))
+    engine.configure(phase2_tiles='adaptive', phase2_fraction=0.4, phase2_guard='photometric')
+    try:
+        with torch.inference_mode():
+            disp, occ, update, _, tiles, known = engine._infer_parts(lt, rt)
+            assert tiles == (6, 15) and known is not None and len(known.boxes) == 6
+            fast = engine._confidence(lt, rt, disp, occ, update, known)
+            whole = engine._confidence(lt, rt, disp, occ, update)
+    finally:
+        engine.configure(phase2_guard='none')
+    assert float((fast != known.confidence).float().mean()) > 0.1  # phase 2 changed it
+    torch.testing.assert_close(fast, whole, atol=0, rtol=0)

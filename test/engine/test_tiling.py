@@ -71,3 +71,17 @@ def test_blending_with_a_fill_counts_the_missing_tiles_as_tiles_of_the_fill():
     assert torch.allclose(out, reference.result(), atol=1e-5)
     untouched = blender.norm[..., :h, :w] == 0
     assert bool(untouched.any()) and torch.equal(out[untouched], fill[untouched])
+
+
+def test_blending_with_a_fill_over_the_added_tiles_only_is_the_whole_image_formula():
+    torch.manual_seed(1)
+    h, w = 300, 410
+    plan = TilePlan(h, w, patch=128, overlap=32)
+    fill = torch.rand(1, 2, h, w)
+    added = [0, 3, 4, 9]
+    blender = plan.blender(2)
+    blender.add(torch.rand(len(added), 2, 128, 128) + 2.0, added)
+    total = plan.coverage()
+    rest = (total - blender.norm).clamp_min(0.0)
+    want = torch.where(blender.norm > 0, (blender.sum + fill * rest) / total, fill)
+    torch.testing.assert_close(blender.result(fill=fill), want, atol=0, rtol=0)
