@@ -80,6 +80,16 @@ MAX_HELD_OUT = 6  # pairs the guard scores (the first of the held-back ones, eve
 RENDERED_FULL_SHARE = 0.8  # rendered steps in phase-1 mode (the rest refine)
 RENDERED_SEED = 700_000_000  # rendered training pool (validation uses data.VALIDATION_SEED)
 MIN_PHASE2_WIDTH = 192  # narrower frames get no phase-2 view
+PHASE1_TRAINS = ('all', 'base')  # AdaptConfig.phase1_trains
+BASE_MODULES = ('bde.', 'bme.')  # the base estimators: phase 1 only
+
+
+def base_only(model: torch.nn.Module) -> None:
+    """Drop the gradients of every parameter outside the base estimators (the optimizer then
+    leaves those parameters, and their moments, untouched this step)."""
+    for name, param in model.named_parameters():
+        if not name.startswith(BASE_MODULES):
+            param.grad = None
 
 
 class AdaptationRejected(OrstereoError):
@@ -119,6 +129,9 @@ class AdaptConfig:
     phase1_width: int = EngineConfig.phase1_width
     phase2_factor: float = 3.0  # phase-2 steps refine a phase 1 this many times narrower
     max_disparity: int = EngineConfig.max_disparity  # full-resolution px
+    # what the real phase-1 steps update: 'all' parameters, or only the 'base' estimators
+    # (BDE + BME), which the refinement (phase 2, the default pipeline) does not use
+    phase1_trains: str = 'all'
     mix: AdaptMix = field(default_factory=AdaptMix)
     weights: SelfSupervisedWeights = field(default_factory=SelfSupervisedWeights)
     rendered_pool: int = 24  # rendered training samples (rendered once, at the start)
@@ -148,6 +161,9 @@ class AdaptConfig:
             raise ConfigError(f'phase2_factor must be >= 1.5, got {self.phase2_factor}')
         if self.lr <= 0:
             raise ConfigError(f'lr must be > 0, got {self.lr}')
+        if self.phase1_trains not in PHASE1_TRAINS:
+            raise ConfigError(f'phase1_trains must be one of {", ".join(PHASE1_TRAINS)}, got '
+                              f'{self.phase1_trains!r}')
         self.mix.kinds()
 
 
@@ -559,6 +575,8 @@ class Adaptation:
                             self.proxy_weights)
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
+                    if kind == 'phase1' and cfg.phase1_trains == 'base':
+                        base_only(self.model)
                     grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
                     if torch.isfinite(grad_norm):
                         opt.step()
