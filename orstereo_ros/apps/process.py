@@ -376,7 +376,8 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 topics: dict[str, str | None] | None = None,
                 log: Callable[[str], None] = print,
                 window: tuple[int, int] | None = None,
-                on_frame: Callable[[], None] | None = None) -> ProcessSummary:
+                on_frame: Callable[[], None] | None = None,
+                done_status: str = 'complete') -> ProcessSummary:
     """Process every stereo frame of a bag into a new bag.
 
     The output holds the copied inputs (options.inputs) plus the outputs the live node
@@ -407,6 +408,8 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
             the copied messages logged in it (the messages within WINDOW_MARGIN_NS outside
             it are read, to pair frames across the boundary). None: the whole bag.
         on_frame: called after each frame is processed or counted as failed.
+        done_status: STATUS_KEY of a finished output ('window_complete' for a window part of
+            a split bag, fleet_task.PART_STATUS: alone it is no complete bag).
 
     Raises:
         BagError: the input cannot be opened, holds no stereo pair, or the output cannot be
@@ -472,7 +475,7 @@ def process_bag(input_path: str | os.PathLike[str], output_path: str | os.PathLi
                 # Everything readable was processed; a damaged input is said so, and is not
                 # 'complete': a rerun (over a repaired or re-copied input) does it again.
                 damage = reader.errors or reader.damage
-                writer.custom_data[STATUS_KEY] = 'input_damaged' if damage else 'complete'
+                writer.custom_data[STATUS_KEY] = 'input_damaged' if damage else done_status
                 if damage:
                     writer.custom_data[DAMAGE_KEY] = str(damage[0])[:500]
             except KeyboardInterrupt:

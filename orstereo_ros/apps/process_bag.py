@@ -48,6 +48,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from orstereo_ros import signals
+from orstereo_ros.apps import store
 from orstereo_ros.apps.fleet import (
     BagJob,
     BagResult,
@@ -56,6 +57,16 @@ from orstereo_ros.apps.fleet import (
     run_fleet,
     summary_table,
     write_summary,
+)
+from orstereo_ros.apps.marker import (
+    CommitMarker,
+    Recipe,
+    files_of,
+    marker_location,
+    recipe_for,
+    verdict,
+    weights_digest,
+    write_marker,
 )
 from orstereo_ros.apps.process import (
     FAILURES_KEY,
@@ -126,9 +137,34 @@ def build_parser() -> argparse.ArgumentParser:
     ray.add_argument('--retries', type=int, default=2,
                      help='retries of a task whose worker died or raised (default 2)')
     ray.add_argument('--window-seconds', type=float,
-                     help='split each bag into time windows of this length, one task each')
+                     help='split each bag into time windows of this length, one task each '
+                     '(the output: one split bag, <name>_0.mcap, _1.mcap, ..., each window '
+                     'committed on its own)')
+    ray.add_argument('--memory-per-task', type=_bytes, metavar='BYTES',
+                     help="memory Ray reserves for each task, e.g. 4G (default: none)")
+    ray.add_argument('--task-timeout', type=float, metavar='S',
+                     help='cancel an attempt that runs longer (its bag fails; default: none)')
+    ray.add_argument('--max-in-flight', type=int, metavar='N',
+                     help='tasks submitted at once (default: 2 per task slot of the cluster)')
+    ray.add_argument('--claim-seconds', type=float, default=600.0, metavar='S',
+                     help="a claim ('<output>.lock') not refreshed for this long is taken over "
+                     '(a driver that died; default 600)')
     ray.add_argument('--pid-dir', type=Path, help=argparse.SUPPRESS)  # test hook (fleet.py)
     return p
+
+
+def _bytes(text: str) -> int:
+    """'4G', '512M', '1000000' -> bytes."""
+    units = {'K': 2**10, 'M': 2**20, 'G': 2**30, 'T': 2**40}
+    text = text.strip().upper().removesuffix('B').removesuffix('I')
+    try:
+        value = float(text[:-1]) * units[text[-1]] if text[-1:] in units else float(text)
+    except (ValueError, IndexError):
+        raise argparse.ArgumentTypeError(f'expected bytes such as 4G or 512M, got {text!r}'
+                                         ) from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f'expected a positive size, got {text!r}')
+    return int(value)
 
 
 def is_bag(path: Path) -> bool:
@@ -264,6 +300,8 @@ def run_cli(args: argparse.Namespace, options: ProcessOptions) -> int:
 
 def _run_cli(args: argparse.Namespace, options: ProcessOptions, topics: dict[str, str | None]
              ) -> int:
+    if any(store.is_uri(name) for name in [*args.inputs, args.output] if name):
+        return _run_with_store(args, options, topics)
     try:
         bags, skipped = expand_inputs(args.inputs)
     except OrstereoError as err:
@@ -309,15 +347,80 @@ def _run_cli(args: argparse.Namespace, options: ProcessOptions, topics: dict[str
     return _summary_written(args, results, status)
 
 
+def _store_output(bag: store.StoredBag, output: str | None, several: bool) -> store.Location:
+    """_output_for in a store: '<name>_depth' (a .mcap input: '<name>_depth.mcap') beside the
+    input, inside --output for several bags, or --output itself."""
+    name = f'{bag.name}_depth' + ('' if bag.is_folder else '.mcap')
+    if output is None:
+        return bag.location.sibling(name)
+    out = store.parse(output)
+    return out.child(name) if several else out
+
+
+def _store_jobs(args: argparse.Namespace) -> list[BagJob]:
+    """The jobs of inputs and outputs some of which are store URIs: the bags from the
+    store's listing (a bag, or the bags one level inside a prefix), local ones as
+    expand_inputs finds them.
+
+    Raises:
+        OrstereoError: a bad URI, a store that cannot be reached or read, no bag, or an
+            output that is an input or holds one.
+    """
+    bags: list[store.StoredBag] = []
+    for name in args.inputs:
+        if store.is_uri(name):
+            bags.extend(store.find_bags(store.parse(name)))
+            continue
+        found, skipped = expand_inputs([name])
+        for bag in skipped:
+            print(f'process_bag: skipping {bag}: it is an output of process_bag',
+                  file=sys.stderr)
+        bags.extend(b for b in (store.stored_bag(store.parse(str(p))) for p in found) if b)
+    several = len(bags) > 1
+    jobs = []
+    for bag in bags:
+        out = _store_output(bag, args.output, several)
+        if out == bag.location or str(bag.location).startswith(str(out).rstrip('/') + '/'):
+            raise OrstereoError(f'the output {out} is the input {bag.location} or holds it; '
+                                f'choose another --output')
+        jobs.append(BagJob(bag.location, out, bag))
+    return jobs
+
+
+def _run_with_store(args: argparse.Namespace, options: ProcessOptions,
+                    topics: dict[str, str | None]) -> int:
+    """Inputs or outputs in an object store: Ray tasks that stage each bag through local
+    scratch (fleet.py)."""
+    if not args.ray:
+        print('process_bag: s3:// inputs and outputs need --ray (each task stages its bag '
+              'through local scratch)', file=sys.stderr)
+        return 2
+    try:
+        jobs = _store_jobs(args)
+    except OrstereoError as err:
+        print(f'process_bag: {err}', file=sys.stderr)
+        return 2
+    return _run_jobs(jobs, args, options, topics)
+
+
 def _run_on_ray(bags: list[Path], args: argparse.Namespace, options: ProcessOptions,
                 topics: dict[str, str | None]) -> int:
-    """--ray: every bag as Ray tasks; the summary table, and the JSON with --summary."""
+    """--ray over local bags."""
     several = len(bags) > 1
     jobs = [BagJob(bag, _output_for(bag, args.output, several)) for bag in bags]
+    return _run_jobs(jobs, args, options, topics)
+
+
+def _run_jobs(jobs: list[BagJob], args: argparse.Namespace, options: ProcessOptions,
+              topics: dict[str, str | None]) -> int:
+    """--ray: every bag as Ray tasks; the summary table, and the JSON with --summary."""
     fleet = FleetOptions(address=args.address, cpus_per_task=args.cpus_per_task,
                          gpus_per_task=args.gpus_per_task, retries=args.retries,
                          window_seconds=args.window_seconds, overwrite=args.overwrite,
-                         progress=not args.no_progress, pid_dir=args.pid_dir)
+                         progress=not args.no_progress, pid_dir=args.pid_dir,
+                         memory_per_task=args.memory_per_task,
+                         task_timeout_s=args.task_timeout, max_in_flight=args.max_in_flight,
+                         claim_ttl_s=args.claim_seconds)
     try:
         with signals.interruptible(after=1):  # Ray's waits check no event: the first signal
             results = run_fleet(jobs, options, fleet, topics,  # ends them
@@ -357,18 +460,29 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
     several = len(bags) > 1
     status = 0
     backend = None
+    digest: list[str | None] = []  # the weights' SHA-256, read once
     for bag in bags:
         out = _output_for(bag, args.output, several)
         try:
             signals.raise_if_stopped()  # no further bag after a signal
+            if not digest:
+                digest.append(weights_digest(options))
+            recipe = _recipe(bag, options, digest[0])
             state = output_state(out)
-            if state is OutputState.COMPLETE and not args.overwrite:
+            _, why = verdict(store.parse(str(out)), recipe)
+            if state is OutputState.COMPLETE and not why and not args.overwrite:
                 data = read_custom_data(out)
-                print(f'process_bag: skipping {bag}: {out} is complete', file=sys.stderr)
+                print(f'process_bag: skipping {bag}: {out} is committed with the same input, '
+                      f'settings, backend, weights and version', file=sys.stderr)
                 results.append(BagResult(bag, out, 'skipped', int(data.get(FRAMES_KEY, 0)),
-                                         int(data.get(FAILURES_KEY, 0))))
+                                         int(data.get(FAILURES_KEY, 0)),
+                                         reason='committed output matches'))
                 continue
             if state in (OutputState.COMPLETE, OutputState.INCOMPLETE):
+                reason = '; '.join(why) if state is OutputState.COMPLETE and why else \
+                    '--overwrite' if state is OutputState.COMPLETE else 'unfinished'
+                print(f'process_bag: processing {bag} again: {reason}', file=sys.stderr)
+                store.remove(marker_location(store.parse(str(out))))
                 remove_output(out)
             if backend is None:
                 with signals.interruptible():  # loading weights: a second signal leaves it
@@ -376,6 +490,7 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
                 signals.raise_if_stopped()  # a signal while it loaded: no output
             summary = process_bag(bag, out, options, backend=backend, topics=topics,
                                   log=lambda text: print(text, file=sys.stderr))
+            _commit(out, recipe, summary)
             summaries.append(summary)
             results.append(result_of(summary, _epe_if_wanted(args, summary)))
             for error in summary.errors:
@@ -399,6 +514,20 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
     if signals.stop_requested():  # after the last frame: all was done, and the exit says 130
         raise KeyboardInterrupt('stop', out)
     return status
+
+
+def _recipe(bag: Path, options: ProcessOptions, digest: str | None) -> Recipe:
+    """What this run makes of `bag` (marker.py)."""
+    found = store.stored_bag(store.parse(str(bag)))
+    return recipe_for(found.identity() if found else [], options, digest)
+
+
+def _commit(out: Path, recipe: Recipe, summary: ProcessSummary) -> None:
+    """Write the commit marker of a complete output (last, beside it)."""
+    if read_custom_data(out).get(STATUS_KEY) != 'complete':
+        return
+    loc = store.parse(str(out))
+    write_marker(loc, CommitMarker(recipe, files_of(loc), summary.frames, summary.failures))
 
 
 def _epe_if_wanted(args: argparse.Namespace, summary: ProcessSummary) -> float | None:
