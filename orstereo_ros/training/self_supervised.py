@@ -43,7 +43,9 @@ class SelfSupervisedWeights:
     smoothness: float = 0.01  # edge-aware, on disparity / its mean (unitless)
     lr_consistency: float = 0.01  # per px of left-right disagreement
     anchor: float = 0.01  # per px away from the refinement's start (refine steps)
-    proxy: float = 0.02  # the SGBM proxy-label loss (losses.orstereo_loss, no occlusion terms)
+    proxy: float = 0.02  # the SGBM proxy-label loss (losses.orstereo_loss, no occlusion
+    # terms) on phase-1 steps (the network alone)
+    proxy_refine: float = 0.02  # ... and on refinement steps
     lr_threshold: float = 2.0  # px: a left-right disagreement above this fails the check
     occlusion_threshold: float = 0.5  # predicted occlusion probability above this is masked
 
@@ -183,13 +185,14 @@ def self_supervised_objective(model: torch.nn.Module, batch: dict[str, torch.Ten
                                                occlusion_prob=own.occlusion_prob,
                                                d_start=batch['d_init'])
     terms['epe'] = float('nan')
-    if proxy_weights is not None and weights.proxy and 'valid' in batch \
+    proxy_weight = weights.proxy if mode == 'full' else weights.proxy_refine
+    if proxy_weights is not None and proxy_weight and 'valid' in batch \
             and bool(batch['valid'].any()):
         proxy, proxy_terms = orstereo_loss(own, batch['disp'], batch['valid'],
                                            batch['occluded'], proxy_weights,
                                            d_start=None if mode == 'full' else batch['d_init'])
-        total = total + weights.proxy * proxy
-        terms['proxy'] = weights.proxy * proxy_terms['total']
+        total = total + proxy_weight * proxy
+        terms['proxy'] = proxy_weight * proxy_terms['total']
         terms['epe'] = proxy_terms['epe']
     terms['total'] = float(total.detach())
     return total, terms
