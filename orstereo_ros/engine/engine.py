@@ -425,9 +425,11 @@ class StereoEngine:
                 k = len(idx)
                 blender.add(torch.cat([d[:k], o[:k], u[:k]], dim=1), idx)
             fill = len(chosen) < n
-            dou = blender.result(fill=torch.cat([d_init, o_init, u_init], dim=1)
-                                 if fill else None)
-            d, o, u = dou[:, :1], dou[:, 1:2], dou[:, 2:]
+            if fill:
+                d, o, u = blender.results([d_init, o_init, u_init])
+            else:
+                dou = blender.result()
+                d, o, u = dou[:, :1], dou[:, 1:2], dou[:, 2:]
             tiles = (len(chosen), n)
             if fill:
                 p = cfg.patch_size

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -75,8 +76,9 @@ def _luma(rgb: torch.Tensor | None) -> torch.Tensor | None:
     return (_LUMA[0] * r + _LUMA[1] * g + _LUMA[2] * b)[:, None]
 
 
-def _row_warp(right: torch.Tensor, disp: torch.Tensor, x0: int = 0, width: int | None = None,
-              rx0: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def _row_warp(right: torch.Tensor, disp: torch.Tensor, x0: int | torch.Tensor = 0,
+              width: int | None = None, rx0: int | torch.Tensor | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
     """warp_by_disparity of the columns [x0, x0 + w) of an image `width` wide (default: w,
     disp's width): right sampled at x - d on each row (linear), zero and out of view where
     x - d leaves the image or `right`, a crop of the right image whose columns start at `rx0`
@@ -88,7 +90,10 @@ def _row_warp(right: torch.Tensor, disp: torch.Tensor, x0: int = 0, width: int |
     w = disp.shape[-1]
     width = w if width is None else width
     rx0 = x0 if rx0 is None else rx0
-    cols = torch.arange(x0, x0 + w, device=disp.device, dtype=disp.dtype).view(1, 1, 1, w)
+    if isinstance(x0, torch.Tensor):  # (B,1,1,1) origins: the same integers as arange's
+        cols = torch.arange(w, device=disp.device, dtype=disp.dtype).view(1, 1, 1, w) + x0
+    else:
+        cols = torch.arange(x0, x0 + w, device=disp.device, dtype=disp.dtype).view(1, 1, 1, w)
     u = cols - disp
     in_view = (u >= 0) & (u <= width - 1) & (u >= rx0) & (u <= rx0 + rw - 1)
     u0 = torch.floor(u)
@@ -126,16 +131,20 @@ def window_error(error: torch.Tensor, weight: torch.Tensor, window: int = WINDOW
 def _errors(left: torch.Tensor, warped_init: torch.Tensor, warped: torch.Tensor
             ) -> torch.Tensor:
     """(B,1,H,W) luminances -> (B,2,H,W): photometric_error(left, warped_init) and
-    photometric_error(left, warped), with the same arithmetic (model.photometric), the left
-    image's SSIM statistics computed once for both."""
+    photometric_error(left, warped), with the same arithmetic (model.photometric) in fewer
+    passes: the five 3x3 means in one pool, the left image's statistics and each square
+    and product computed once (2 x (a x b) is (2 x a) x b exactly)."""
     x = left.float()
     y = torch.cat([warped_init.float(), warped.float()], dim=1)
-    mu_x, mu_y = _pool3(x), _pool3(y)
-    sigma_x = _pool3(x * x) - mu_x ** 2
-    sigma_y = _pool3(y * y) - mu_y ** 2
-    sigma_xy = _pool3(x * y) - mu_x * mu_y
-    num = (2 * mu_x * mu_y + _C1) * (2 * sigma_xy + _C2)
-    den = (mu_x ** 2 + mu_y ** 2 + _C1) * (sigma_x + sigma_y + _C2)
+    pooled = _pool3(torch.cat([x, y, x * x, y * y, x * y], dim=1))
+    mu_x, mu_y, xx, yy, xy = pooled[:, :1], pooled[:, 1:3], pooled[:, 3:4], pooled[:, 4:6], \
+        pooled[:, 6:]
+    mu_x2, mu_y2, mu_xy = mu_x ** 2, mu_y ** 2, mu_x * mu_y
+    sigma_x = xx - mu_x2
+    sigma_y = yy - mu_y2
+    sigma_xy = xy - mu_xy
+    num = (2 * mu_xy + _C1) * (2 * sigma_xy + _C2)
+    den = (mu_x2 + mu_y2 + _C1) * (sigma_x + sigma_y + _C2)
     ssim = ((1 - num / den) / 2).clamp(0.0, 1.0)
     l1 = (x - y).abs()
     return SSIM_ALPHA * ssim + (1 - SSIM_ALPHA) * l1
@@ -144,9 +153,11 @@ def _errors(left: torch.Tensor, warped_init: torch.Tensor, warped: torch.Tensor
 def _weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
             d_refined: torch.Tensor, margin: float, occ_init: torch.Tensor | None,
             warped_init: torch.Tensor | None, in_view_init: torch.Tensor | None, window: int,
-            x0: int = 0, width: int | None = None, rx0: int | None = None) -> torch.Tensor:
+            x0: int | torch.Tensor = 0, width: int | None = None,
+            rx0: int | torch.Tensor | None = None) -> torch.Tensor:
     """guard_weight over the whole of the given images (columns [x0, ...) of an image
-    `width` wide; `right`'s columns start at rx0, default x0)."""
+    `width` wide; `right`'s columns start at rx0, default x0; x0 and rx0 may be (B,1,1,1)
+    tensors, one origin per sample)."""
     left, right, warped_init = _luma(left), _luma(right), _luma(warped_init)
     if warped_init is None or in_view_init is None:
         warped_init, in_view_init = _row_warp(right, d_init, x0, width, rx0)
@@ -160,6 +171,36 @@ def _weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
     weight = (gain / margin).clamp(0.0, 1.0) if margin > 0 else (gain > 0).float()
     usable = views.amin(dim=1, keepdim=True) > 0
     return torch.where(usable, weight, torch.zeros_like(weight))
+
+
+class _Crop(NamedTuple):
+    """A box (y0, y1, x0, x1), its crop with the halo (ya, yb, xa, xb) and the columns
+    [ca, cb) of the right image its matches reach."""
+
+    box: Box
+    ya: int
+    yb: int
+    xa: int
+    xb: int
+    ca: int
+    cb: int
+
+
+def _crop_of(box: Box, d_init: torch.Tensor, d_refined: torch.Tensor, halo: int) -> _Crop:
+    h, w = d_init.shape[-2:]
+    y0, y1, x0, x1 = box
+    ya, yb, xa, xb = max(0, y0 - halo), min(h, y1 + halo), max(0, x0 - halo), \
+        min(w, x1 + halo)
+    ends = [float(v) for d in (d_init, d_refined) for v in torch.aminmax(d[..., ya:yb, xa:xb])]
+    if all(math.isfinite(v) for v in ends):
+        lo, hi = min(ends), max(ends)
+    else:
+        lo, hi = -w, w  # NaN or inf: every column
+    # the right image's columns: every match of [xa, xb) inside the image, in the image's
+    # x frame; the other maps need only [xa, xb)
+    ca = max(0, min(xa, math.floor(xa - hi) - 2))
+    cb = min(w, max(xb, math.ceil(xb - lo) + 2))
+    return _Crop(box, ya, yb, xa, xb, ca, cb)
 
 
 def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
@@ -179,35 +220,45 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
             (warp_by_disparity), when the caller has them already.
         window: box side of the error means.
         boxes: compute only inside these regions (the rest of the weight is 0), each on a
-            crop with a margin around it and the columns its matches reach, so the cost
-            follows the area refined; the values inside are those of the whole image.
+            crop with a margin around it (the right image: the columns its matches reach),
+            so the cost follows the area refined; the values inside are those of the whole
+            image. With B = 1, crops of one shape run as one batch (each sample's ops are
+            its own: the same values).
     """
     if boxes is None:
         return _weight(left, right, d_init, d_refined, margin, occ_init, warped_init,
                        in_view_init, window)
-    h, w = left.shape[-2:]
+    w = left.shape[-1]
     halo = window // 2 + 2  # the window, the 3x3 SSIM and the 3x3 erosion
     out = torch.zeros_like(d_init, dtype=torch.float32)
-    for y0, y1, x0, x1 in boxes:
-        ya, yb, xa, xb = max(0, y0 - halo), min(h, y1 + halo), max(0, x0 - halo), \
-            min(w, x1 + halo)
-        both = torch.cat([d_init[..., ya:yb, xa:xb], d_refined[..., ya:yb, xa:xb]], dim=1)
-        lo, hi = float(both.amin()), float(both.amax())
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            lo, hi = -w, w  # NaN or inf: every column
-        # the right image's columns: every match of [xa, xb) inside the image, in the
-        # image's x frame; the other maps need only [xa, xb)
-        ca = max(0, min(xa, math.floor(xa - hi) - 2))
-        cb = min(w, max(xb, math.ceil(xb - lo) + 2))
+    crops = [_crop_of(box, d_init, d_refined, halo) for box in boxes]
+    groups: dict[tuple[int, ...], list[_Crop]] = {}
+    for c in crops:
+        key = (c.yb - c.ya, c.xb - c.xa) if left.shape[0] == 1 else (len(groups),)
+        groups.setdefault(key, []).append(c)
+    for group in groups.values():
+        # one width of right columns for the group, each crop's shifted to stay inside
+        rw = max(c.cb - c.ca for c in group)
+        starts = [min(c.ca, w - rw) for c in group]
 
-        def crop(x: torch.Tensor | None, ya: int = ya, yb: int = yb, xa: int = xa,
-                 xb: int = xb) -> torch.Tensor | None:
-            return None if x is None else x[..., ya:yb, xa:xb]
+        def stack(x: torch.Tensor | None, group: list[_Crop] = group) -> torch.Tensor | None:
+            return None if x is None else torch.cat([x[..., c.ya:c.yb, c.xa:c.xb]
+                                                     for c in group])
 
-        part = _weight(crop(left), right[..., ya:yb, ca:cb], crop(d_init), crop(d_refined),
-                       margin, crop(occ_init), crop(warped_init), crop(in_view_init), window,
-                       xa, w, ca)
-        out[..., y0:y1, x0:x1] = part[..., y0 - ya:y1 - ya, x0 - xa:x1 - xa]
+        right_c = torch.cat([right[..., c.ya:c.yb, r:r + rw]
+                             for c, r in zip(group, starts, strict=True)])
+        if len(group) == 1:
+            x0s, r0s = group[0].xa, starts[0]
+        else:
+            x0s, r0s = (torch.tensor(v, device=d_init.device, dtype=torch.float32
+                                     ).view(-1, 1, 1, 1)
+                        for v in ([c.xa for c in group], starts))
+        part = _weight(stack(left), right_c, stack(d_init), stack(d_refined), margin,
+                       stack(occ_init), stack(warped_init), stack(in_view_init), window,
+                       x0s, w, r0s)
+        for i, c in enumerate(group):
+            y0, y1, x0, x1 = c.box
+            out[..., y0:y1, x0:x1] = part[i:i + 1, :, y0 - c.ya:y1 - c.ya, x0 - c.xa:x1 - c.xa]
     return out
 
 

@@ -4,7 +4,8 @@ that engine.onnx_export writes (this module does not import the exporter).
 Provider: the first of TensorRT, CUDA and CPU that onnxruntime has (TensorRT and CUDA only when
 the engine's device is not cpu); `provider` names the one the sessions got. Precision is fp32,
 except TensorRT with precision fp16 (its fp16 kernels). Threads: `threads` intra-op threads per
-session (the engine passes the CPUs the process may use, engine.placement). A session is
+session (the engine passes the CPUs the process may use, engine.placement); on the CPU
+provider they sleep between nodes rather than spin (SPIN_ENTRY). A session is
 opened when a pass first needs its model (load opens those of the config's passes). Tensors go
 torch -> numpy -> torch through host memory on the CPU provider; on CUDA and TensorRT they
 stay on the device (`bind`: IOBinding to device buffers reused across frames,
@@ -51,10 +52,11 @@ from orstereo_ros.engine.ort_binding import BoundPass
 from orstereo_ros.engine.runners import NetworkOutputs
 from orstereo_ros.errors import BackendError, ConfigError
 
-__all__ = ['PROVIDER_ORDER', 'OnnxRunner', 'choose_providers', 'import_onnxruntime',
-           'short_reason']
+__all__ = ['PROVIDER_ORDER', 'SPIN_ENTRY', 'OnnxRunner', 'choose_providers',
+           'import_onnxruntime', 'short_reason']
 
 PROVIDER_ORDER = ('TensorrtExecutionProvider', 'CUDAExecutionProvider', 'CPUExecutionProvider')
+SPIN_ENTRY = 'session.intra_op.allow_spinning'
 
 
 def _refusal(kind: type[Exception], message: str, short: str) -> Exception:
@@ -228,6 +230,13 @@ class OnnxRunner:
         options.log_severity_level = 3  # errors only: node placement notes are not news
         if threads is not None:
             options.intra_op_num_threads = threads
+        if providers[0] == 'CPUExecutionProvider':
+            # Threads that wait for the next node sleep instead of spinning: on CPUs shared
+            # with other work (a node's other threads, a training job), a spinning thread
+            # takes the core a preempted peer needs, and each node waits for its slowest
+            # shard. The same outputs (only the waiting changes); 4K refine batches were
+            # 16 % faster on this 2-core machine under load (docs/BENCHMARKS.md).
+            options.add_session_config_entry(SPIN_ENTRY, '0')
         sha = weights_sha256(weights_path)
         models = []
         for path in paths:

@@ -144,19 +144,30 @@ class TileBlender:
         """
         if fill is None:
             out = self.sum / self.norm.clamp_min(1e-12)
-        else:
-            fill = self.plan.pad(fill).float()
-            out = fill.clone()
-            p = self.plan.patch
-            origins = self.plan.origins
-            for i in dict.fromkeys(self.added):
-                y, x = origins[i]
-                box = (..., slice(y, y + p), slice(x, x + p))
-                norm, part = self.norm[box], fill[box]
-                total = self._coverage(y, x)
-                rest = (total - norm).clamp_min(0.0)
-                out[box] = torch.where(norm > 0, (self.sum[box] + part * rest) / total, part)
-        return out[:, :, :self.plan.height, :self.plan.width]
+            return out[:, :, :self.plan.height, :self.plan.width]
+        return self.results([fill])[0]
+
+    def results(self, fills: list[torch.Tensor]) -> list[torch.Tensor]:
+        """result(fill) of the channels in parts: fills (1, C_i, H, W) with the C_i summing
+        to the blender's channels -> their blended images (1, C_i, H, W)."""
+        fills = [self.plan.pad(f).float() for f in fills]
+        outs = [f.clone() for f in fills]
+        p = self.plan.patch
+        origins = self.plan.origins
+        for i in dict.fromkeys(self.added):
+            y, x = origins[i]
+            box = (..., slice(y, y + p), slice(x, x + p))
+            norm = self.norm[box]
+            total = self._coverage(y, x)
+            rest = (total - norm).clamp_min(0.0)
+            c = 0
+            for out, f in zip(outs, fills, strict=True):
+                k = out.shape[1]
+                part = f[box]
+                out[box] = torch.where(norm > 0, (self.sum[:, c:c + k, y:y + p, x:x + p]
+                                                  + part * rest) / total, part)
+                c += k
+        return [out[:, :, :self.plan.height, :self.plan.width] for out in outs]
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import pytest
 
 from orstereo_ros.engine.engine import EngineConfig, StereoEngine, default_weights_path
 from orstereo_ros.engine.onnx_format import DEFAULT_ONNX_DIR
-from orstereo_ros.engine.onnx_runtime import PROVIDER_ORDER, choose_providers
+from orstereo_ros.engine.onnx_runtime import PROVIDER_ORDER, SPIN_ENTRY, choose_providers
 from orstereo_ros.errors import BackendError, ConfigError
 from orstereo_ros.model.checkpoint import save_checkpoint
 from orstereo_ros.model.orstereo import build_model
@@ -43,6 +43,14 @@ def test_onnxruntime_gives_the_disparities_of_torch(pair, initializer, width, ph
     assert float(np.abs(got.disparity - want.disparity).max()) < 0.01
     assert float(np.abs(got.occlusion - want.occlusion).max()) < 1e-3
     assert float(np.abs(got.confidence - want.confidence).max()) < 1e-3
+
+
+def test_cpu_sessions_run_their_threads_without_spinning_between_nodes():
+    engine = StereoEngine.from_checkpoint(config=SMALL.replace(runtime='onnxruntime'))
+    sessions = [m.session for m in engine.runner.models if m.session is not None]
+    assert sessions and engine.runner.provider == 'CPUExecutionProvider'
+    for session in sessions:
+        assert session.get_session_options().get_session_config_entry(SPIN_ENTRY) == '0'
 
 
 def test_a_missing_onnx_dir_is_refused_naming_it_and_the_export_command(tmp_path):
