@@ -37,7 +37,7 @@ from orstereo_ros.engine.config import EngineConfig  # noqa: E402
 from orstereo_ros.errors import OrstereoError  # noqa: E402
 from orstereo_ros.evaluation.scenes import find_scenes, scene_images  # noqa: E402
 from orstereo_ros.training.adaptation import (  # noqa: E402
-    PHASE1_TRAINS,
+    TRAINS,
     Adaptation,
     AdaptConfig,
     AdaptMix,
@@ -140,10 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='phase-2 steps refine a phase 1 this many times narrower')
     p.add_argument('--max-disparity', type=int, default=d.max_disparity,
                    help='disparity range at full resolution (px)')
-    p.add_argument('--phase1-trains', choices=PHASE1_TRAINS, default=d.phase1_trains,
-                   help='what the real phase-1 steps update: all parameters, or only the base '
-                        'disparity/occlusion estimators (the refinement is then changed by '
-                        'refinement and rendered steps only)')
+    p.add_argument('--trains', choices=TRAINS, default=d.trains,
+                   help='what adaptation updates: all parameters, or only the base '
+                        'disparity/occlusion estimators of the network alone (the refinement, '
+                        'so the default pipeline and phase 2, stays as it was)')
     p.add_argument('--mix', type=float, nargs=4, default=(d.mix.phase1, d.mix.refine,
                                                          d.mix.phase2, d.mix.rendered),
                    metavar=('PHASE1', 'REFINE', 'PHASE2', 'RENDERED'),
@@ -179,7 +179,7 @@ def run_cli(args: argparse.Namespace) -> int:
                           batch_size=args.batch_size, crop_height=args.crop[0],
                           crop_width=args.crop[1], lr=args.lr, phase1_width=args.phase1_width,
                           phase2_factor=args.phase2_factor, max_disparity=args.max_disparity,
-                          phase1_trains=args.phase1_trains,
+                          trains=args.trains,
                           mix=AdaptMix(*args.mix), tolerance=args.tolerance,
                           validation_pairs=args.validation_pairs,
                           score_minutes=args.score_minutes,

@@ -80,7 +80,7 @@ MAX_HELD_OUT = 6  # pairs the guard scores (the first of the held-back ones, eve
 RENDERED_FULL_SHARE = 0.8  # rendered steps in phase-1 mode (the rest refine)
 RENDERED_SEED = 700_000_000  # rendered training pool (validation uses data.VALIDATION_SEED)
 MIN_PHASE2_WIDTH = 192  # narrower frames get no phase-2 view
-PHASE1_TRAINS = ('all', 'base')  # AdaptConfig.phase1_trains
+TRAINS = ('all', 'base')  # AdaptConfig.trains
 BASE_MODULES = ('bde.', 'bme.')  # the base estimators: phase 1 only
 
 
@@ -129,9 +129,10 @@ class AdaptConfig:
     phase1_width: int = EngineConfig.phase1_width
     phase2_factor: float = 3.0  # phase-2 steps refine a phase 1 this many times narrower
     max_disparity: int = EngineConfig.max_disparity  # full-resolution px
-    # what the real phase-1 steps update: 'all' parameters, or only the 'base' estimators
-    # (BDE + BME), which the refinement (phase 2, the default pipeline) does not use
-    phase1_trains: str = 'all'
+    # what the steps update: 'all' parameters, or only the 'base' estimators (BDE + BME) of
+    # the network alone, leaving the refinement (the default pipeline, phase 2) as it was:
+    # then there are no refinement steps and rendered steps run phase 1
+    trains: str = 'all'
     mix: AdaptMix = field(default_factory=AdaptMix)
     weights: SelfSupervisedWeights = field(default_factory=SelfSupervisedWeights)
     rendered_pool: int = 24  # rendered training samples (rendered once, at the start)
@@ -161,9 +162,8 @@ class AdaptConfig:
             raise ConfigError(f'phase2_factor must be >= 1.5, got {self.phase2_factor}')
         if self.lr <= 0:
             raise ConfigError(f'lr must be > 0, got {self.lr}')
-        if self.phase1_trains not in PHASE1_TRAINS:
-            raise ConfigError(f'phase1_trains must be one of {", ".join(PHASE1_TRAINS)}, got '
-                              f'{self.phase1_trains!r}')
+        if self.trains not in TRAINS:
+            raise ConfigError(f'trains must be one of {", ".join(TRAINS)}, got {self.trains!r}')
         self.mix.kinds()
 
 
@@ -508,7 +508,8 @@ class Adaptation:
             picks = rng.integers(len(self.rendered), size=cfg.batch_size)
             batch = {k: torch.stack([self.rendered[i][k] for i in picks])
                      for k in self.rendered[0]}
-            return batch, 'full' if rng.random() < RENDERED_FULL_SHARE else 'refine'
+            full = cfg.trains == 'base' or rng.random() < RENDERED_FULL_SHARE
+            return batch, 'full' if full else 'refine'
         frames = [f for f in self.frames if kind != 'phase2' or f.phase2 is not None]
         frame = frames[int(rng.integers(len(frames)))]
         view = frame.phase2 if kind == 'phase2' else frame.phase1
@@ -535,7 +536,11 @@ class Adaptation:
         kinds, probs = cfg.mix.kinds()
         if not any(f.phase2 is not None for f in self.frames):
             probs = np.where(np.array(kinds) == 'phase2', 0.0, probs)
-            probs = probs / probs.sum()
+        if cfg.trains == 'base':  # the refinement is not trained: no refinement steps
+            probs = np.where(np.isin(kinds, ('refine', 'phase2')), 0.0, probs)
+        if probs.sum() <= 0:
+            raise ConfigError(f'the step mix {asdict(cfg.mix)} leaves no step to take')
+        probs = probs / probs.sum()
         rng = np.random.default_rng(cfg.seed + step)
         budget = cfg.minutes * 60
         self.state_dir.mkdir(parents=True, exist_ok=True)
@@ -575,7 +580,7 @@ class Adaptation:
                             self.proxy_weights)
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
-                    if kind == 'phase1' and cfg.phase1_trains == 'base':
+                    if cfg.trains == 'base':
                         base_only(self.model)
                     grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
                     if torch.isfinite(grad_norm):

@@ -128,7 +128,7 @@ def test_a_bad_loss_weight_is_a_clear_error(tmp_path, pair, capsys, change, mess
     assert message in capsys.readouterr().err and not out.exists()
 
 
-def test_base_only_phase1_steps_leave_the_refinement_untouched(tmp_path, pair):
+def test_base_only_adaptation_leaves_the_refinement_untouched(tmp_path, pair):
     from orstereo_ros.engine.engine import default_weights_path
     from orstereo_ros.model.checkpoint import load_checkpoint
 
@@ -136,7 +136,7 @@ def test_base_only_phase1_steps_leave_the_refinement_untouched(tmp_path, pair):
     write(tmp_path / 'scene' / 'right.png', pair[1])
     out = tmp_path / 'adapted.safetensors'
     main([str(tmp_path / 'scene'), '--out', str(out), '--max-steps', '2', '--lr', '1e-3',
-          '--mix', '1', '0', '0', '0', '--phase1-trains', 'base', *FAST])
+          '--mix', '1', '1', '1', '1', '--trains', 'base', *FAST])
     start = dict(load_checkpoint(default_weights_path())[0].named_parameters())
     after = dict(load_checkpoint(tmp_path / 'adapted.safetensors.adapt' / 'last.safetensors')[0]
                  .named_parameters())
