@@ -1,7 +1,7 @@
 """Claims: '<output>.lock', created only where none is (O_EXCL locally, If-None-Match: * on
 S3), so that two drivers never write one output. A claim names its owner and expires; the
-owner refreshes it while it works, and a claim past its expiry (a driver that died) is taken
-over."""
+owner refreshes it while it works, and a claim past its expiry (a driver that died), or of
+a driver of this host whose process is gone, is taken over."""
 
 from __future__ import annotations
 
@@ -59,6 +59,22 @@ def _holder(loc: Location) -> tuple[str | None, float]:
         return '?', 0.0  # torn: expired
 
 
+def _dead_here(owner: str) -> bool:
+    """True when `owner` is a driver of this host whose process is gone (killed): its claim
+    is taken over at once, not after its expiry."""
+    host, _, rest = owner.partition(':')
+    pid = rest.partition(':')[0]
+    if host != socket.gethostname() or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
+
+
 def claim(output: Location, owner: str, ttl_s: float = DEFAULT_TTL_S) -> Claim | str:
     """Claim `output` for `owner`: the Claim, or who holds it ('owner until HH:MM:SS UTC')."""
     loc = output.with_suffix_added(LOCK_SUFFIX)
@@ -68,7 +84,7 @@ def claim(output: Location, owner: str, ttl_s: float = DEFAULT_TTL_S) -> Claim |
             mine.refreshed = time.monotonic()
             return mine
         holder, expires = _holder(loc)
-        if holder is not None and expires > time.time():
+        if holder is not None and expires > time.time() and not _dead_here(holder):
             return f'{holder} until {time.strftime("%H:%M:%S", time.gmtime(expires))} UTC'
         remove(loc)  # expired (its driver died) or gone meanwhile: take it over
     return 'another run (it claimed the output again meanwhile)'

@@ -243,9 +243,14 @@ def _stored_topics(bag: StoredBag) -> tuple[dict[str, TopicInfo], int, int]:
     files = [bag.location] if not bag.is_folder else \
         [bag.location.child(f.name) for f in bag.files if f.name.endswith('.mcap')]
     for loc in files:
-        with store.translated(loc, 'cannot read the summary of'), \
-                store.filesystem(loc).open(loc.path, 'rb') as f:
+        with store.translated(loc, 'cannot open'):
+            f = store.filesystem(loc).open(loc.path, 'rb')
+        try:
             summary = make_reader(f).get_summary()
+        except Exception as err:  # noqa: BLE001  (a damaged file: its task names the damage)
+            raise BagError(f'{loc}: cannot read its summary: {err}') from err
+        finally:
+            f.close()
         if summary is None or summary.statistics is None:
             raise BagError(f'{loc}: no summary')
         stats = summary.statistics

@@ -349,12 +349,11 @@ def _run_cli(args: argparse.Namespace, options: ProcessOptions, topics: dict[str
 
 def _store_output(bag: store.StoredBag, output: str | None, several: bool) -> store.Location:
     """_output_for in a store: '<name>_depth' (a .mcap input: '<name>_depth.mcap') beside the
-    input, inside --output for several bags, or --output itself."""
-    name = f'{bag.name}_depth' + ('' if bag.is_folder else '.mcap')
+    input, '<name>_depth' inside --output for several bags, or --output itself."""
     if output is None:
-        return bag.location.sibling(name)
+        return bag.location.sibling(f'{bag.name}_depth' + ('' if bag.is_folder else '.mcap'))
     out = store.parse(output)
-    return out.child(name) if several else out
+    return out.child(f'{bag.name}_depth') if several else out
 
 
 def _store_jobs(args: argparse.Namespace) -> list[BagJob]:

@@ -33,7 +33,11 @@ __all__ = ['REMOTE_PROTOCOLS', 'Location', 'StoreError', 'StoredBag', 'StoredFil
 
 REMOTE_PROTOCOLS = ('s3',)  # what fsspec is asked for; others are refused by name
 _SCHEME = re.compile(r'^([A-Za-z][A-Za-z0-9+.-]*)://(.*)$')
-_FILESYSTEMS: dict[str, Any] = {}  # one per protocol and process (s3fs caches connections)
+_FILESYSTEMS: dict[str, Any] = {}  # per protocol and settings, per process (kept connections)
+# The environment a store's filesystem is made from (a change makes another one).
+_ENV = ('AWS_ENDPOINT_URL', 'AWS_ENDPOINT_URL_S3', 'AWS_PROFILE', 'AWS_ACCESS_KEY_ID',
+        'AWS_SECRET_ACCESS_KEY', 'AWS_SESSION_TOKEN', 'AWS_SHARED_CREDENTIALS_FILE',
+        'AWS_CONFIG_FILE')
 
 
 class StoreError(OrstereoError):
@@ -114,9 +118,12 @@ def parse(uri: str | os.PathLike[str]) -> Location:
 
 
 def filesystem(loc: Location) -> Any:
-    """The fsspec filesystem of `loc` (one per protocol and process). s3: s3fs with botocore's
-    own credential chain; AWS_ENDPOINT_URL_S3 or AWS_ENDPOINT_URL names a non-AWS endpoint."""
-    if loc.protocol not in _FILESYSTEMS:
+    """The fsspec filesystem of `loc` (one per protocol and AWS environment, per process). s3:
+    s3fs with botocore's own credential chain (keys, AWS_PROFILE and ~/.aws, instance roles);
+    AWS_ENDPOINT_URL_S3 or AWS_ENDPOINT_URL names a non-AWS endpoint (MinIO, Ceph)."""
+    env = tuple(os.environ.get(name, '') for name in _ENV)
+    key = f'{loc.protocol} {env}'
+    if key not in _FILESYSTEMS:
         import fsspec
 
         kwargs: dict[str, Any] = {}
@@ -130,8 +137,8 @@ def filesystem(loc: Location) -> Any:
                 kwargs['endpoint_url'] = endpoint
             if os.environ.get('AWS_PROFILE'):
                 kwargs['profile'] = os.environ['AWS_PROFILE']
-        _FILESYSTEMS[loc.protocol] = fsspec.filesystem(loc.protocol, **kwargs)
-    return _FILESYSTEMS[loc.protocol]
+        _FILESYSTEMS[key] = fsspec.filesystem(loc.protocol, **kwargs)
+    return _FILESYSTEMS[key]
 
 
 def _endpoint() -> str:

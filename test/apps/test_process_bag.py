@@ -128,7 +128,8 @@ def test_process_bag_processes_a_folder_of_bags(synthetic_bag, tmp_path, capsys)
                              '--max-disparity', '16']) == 0
     text = capsys.readouterr().out
     assert 'total: 2/2 bags, 4 frames, 0 failures' in text
-    assert sorted(p.name for p in (tmp_path / 'out').iterdir()) == ['a_depth', 'b_depth']
+    assert sorted(p.name for p in (tmp_path / 'out').iterdir()) == [
+        'a_depth', 'a_depth.commit.json', 'b_depth', 'b_depth.commit.json']  # marker beside
 
 
 def test_process_bag_on_a_truncated_bag_processes_what_is_readable_and_fails(

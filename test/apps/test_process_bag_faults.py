@@ -175,7 +175,8 @@ def test_a_binary_metadata_yaml_is_a_named_failure_and_the_other_bags_are_proces
            'byte offset 0)' in captured.err
     assert 'Traceback' not in captured.err
     assert 'total: 2/3 bags, 5 frames, 0 failures' in captured.out
-    assert sorted(p.name for p in (tmp_path / 'out').iterdir()) == ['a_depth', 'c_depth']
+    assert sorted(p.name for p in (tmp_path / 'out').iterdir()
+                  if not p.name.endswith('.commit.json')) == ['a_depth', 'c_depth']
     with pytest.raises(BagError, match=r'not UTF-8 text \(byte 0x89 at byte offset 0\)'):
         BagMetadata.load(flights / 'b' / 'metadata.yaml')
 
@@ -218,7 +219,8 @@ def test_a_rerun_with_default_outputs_skips_its_own_earlier_outputs(tmp_path, ca
                                  '--frames', '2', '--max-disparity', '8']) == 0
     write_with_mcap(flights / 'b.mcap', stereo_frames(2))
     assert process_bag.main(['--backend', 'sgbm', str(flights), *ARGS]) == 0
-    assert sorted(p.name for p in flights.iterdir()) == ['a', 'a_depth', 'b.mcap',
+    assert sorted(p.name for p in flights.iterdir()
+                  if not p.name.endswith('.commit.json')) == ['a', 'a_depth', 'b.mcap',
                                                          'b_depth.mcap']
     capsys.readouterr()
     meta = BagMetadata.load(flights / 'a_depth' / 'metadata.yaml')
@@ -234,7 +236,8 @@ def test_a_rerun_with_default_outputs_skips_its_own_earlier_outputs(tmp_path, ca
     # The complete outputs are not redone (README "Bags", resume); they stay as they were.
     assert status == 0 and f'skipping {flights / "a"}: {flights / "a_depth"} is complete' in \
         captured.err
-    assert sorted(p.name for p in flights.iterdir()) == ['a', 'a_depth', 'b.mcap',
+    assert sorted(p.name for p in flights.iterdir()
+                  if not p.name.endswith('.commit.json')) == ['a', 'a_depth', 'b.mcap',
                                                          'b_depth.mcap']
     # Only earlier outputs: nothing to do.
     (flights / 'a').rename(tmp_path / 'a')

@@ -341,5 +341,6 @@ def test_a_summary_that_cannot_be_written_is_named_and_the_outputs_stay(tmp_path
                           f'directory: ')
     assert 'Traceback' not in err
     assert read_custom_data(out)[STATUS_KEY] == 'complete'
-    assert sorted(p.name for p in tmp_path.iterdir()) == ['depth.mcap', 'flight.mcap',
+    assert sorted(p.name for p in tmp_path.iterdir()
+                  if not p.name.endswith('.commit.json')) == ['depth.mcap', 'flight.mcap',
                                                          'reports']
