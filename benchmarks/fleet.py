@@ -2,6 +2,7 @@
 
     python -m benchmarks.fleet [--bags 8] [--frames 8] [--size 320x240]
         [--backend sgbm] [--cpus N] [--json out/fleet.json]
+    python -m benchmarks fleet --s3 [--workers 1 2] ...   # flights in S3 (fleet_s3.py)
 
 One process, one run: the bags are rendered into a temporary folder, processed in-process
 (one engine, one bag after the other), then on a local Ray started here (each bag a task),
@@ -114,7 +115,13 @@ def markdown(r: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point."""
+    """Entry point; `--s3` runs benchmarks/fleet_s3.py (flights in S3 on a Ray cluster)."""
+    if argv is None:
+        argv = sys.argv[1:]
+    if '--s3' in argv:
+        from benchmarks import fleet_s3
+
+        return fleet_s3.main(argv)
     p = argparse.ArgumentParser(prog='python -m benchmarks.fleet', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--bags', type=int, default=8)

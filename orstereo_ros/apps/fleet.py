@@ -134,6 +134,7 @@ class BagResult:
     warnings: list[str] = field(default_factory=list)  # its tasks' log lines
     download_s: float = 0.0    # time its tasks spent reading from / writing to the store
     upload_s: float = 0.0
+    task_s: float = 0.0        # its tasks' own wall time (the last attempt of each)
 
     @property
     def failed(self) -> bool:
@@ -502,8 +503,8 @@ def _prepare(b: int, run: _BagRun, options: ProcessOptions, fleet: FleetOptions,
     if not why and not fleet.overwrite:
         run.result = run.bag_result('skipped', frames=marker.frames, failures=marker.failures,
                                     windows=count, reason='committed output matches')
-        log(f'process_bag: skipping {run.input}: {out} is committed with the same input, '
-            f'settings, backend, weights and version')
+        log(f'process_bag: skipping {run.input}: {out} is complete and committed with the same '
+            f'input, settings, backend, weights and version')
         return
     if not _ours(out):
         raise BagError(f'refusing to overwrite {out}: it is not an output of process_bag')
@@ -739,7 +740,8 @@ def _finish(run: _BagRun, options: ProcessOptions,
         warnings=[(f'window {i}: ' if run.windows else '') + line
                   for i, r in sorted(run.results.items()) for line in r.get('log', [])],
         download_s=sum(r.get('download_s', 0.0) for r in results),
-        upload_s=sum(r.get('upload_s', 0.0) for r in results))
+        upload_s=sum(r.get('upload_s', 0.0) for r in results),
+        task_s=sum(r.get('wall', 0.0) for r in results))
     crashed = any(r.get('crashed') for r in results)
     try:
         if run.windows is None:

@@ -43,6 +43,7 @@ import argparse
 import contextlib
 import math
 import sys
+import time
 import traceback
 from collections.abc import Iterator
 from pathlib import Path
@@ -420,6 +421,7 @@ def _run_jobs(jobs: list[BagJob], args: argparse.Namespace, options: ProcessOpti
                          memory_per_task=args.memory_per_task,
                          task_timeout_s=args.task_timeout, max_in_flight=args.max_in_flight,
                          claim_ttl_s=args.claim_seconds)
+    start = time.perf_counter()
     try:
         with signals.interruptible(after=1):  # Ray's waits check no event: the first signal
             results = run_fleet(jobs, options, fleet, topics,  # ends them
@@ -432,15 +434,17 @@ def _run_jobs(jobs: list[BagJob], args: argparse.Namespace, options: ProcessOpti
               'rerun', file=sys.stderr)
         return 130
     print(summary_table(results))
-    return _summary_written(args, results, 1 if any(r.failed for r in results) else 0)
+    return _summary_written(args, results, 1 if any(r.failed for r in results) else 0,
+                            {'wall_s': time.perf_counter() - start})
 
 
-def _summary_written(args: argparse.Namespace, results: list[BagResult], status: int) -> int:
+def _summary_written(args: argparse.Namespace, results: list[BagResult], status: int,
+                     extra: dict | None = None) -> int:
     """Write the --summary JSON (if asked for); the exit status, 1 when it cannot be written."""
     if args.summary is None:
         return status
     try:
-        write_summary(args.summary, results)
+        write_summary(args.summary, results, extra)
     except OrstereoError as err:
         print(f'process_bag: {err}', file=sys.stderr)
         return 1
@@ -471,8 +475,8 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
             _, why = verdict(store.parse(str(out)), recipe)
             if state is OutputState.COMPLETE and not why and not args.overwrite:
                 data = read_custom_data(out)
-                print(f'process_bag: skipping {bag}: {out} is committed with the same input, '
-                      f'settings, backend, weights and version', file=sys.stderr)
+                print(f'process_bag: skipping {bag}: {out} is complete and committed with the '
+                      f'same input, settings, backend, weights and version', file=sys.stderr)
                 results.append(BagResult(bag, out, 'skipped', int(data.get(FRAMES_KEY, 0)),
                                          int(data.get(FAILURES_KEY, 0)),
                                          reason='committed output matches'))

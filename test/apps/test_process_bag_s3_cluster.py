@@ -144,7 +144,7 @@ def test_flights_in_s3_on_a_ray_cluster_match_local_processing_and_reruns_know_w
     job = _submit(cluster, *command)
     assert job.returncode == 0, job.logs[-3000:]
     assert {b['status'] for b in _bags(summary).values()} == {'skipped'}
-    assert job.logs.count('is committed with the same input') == 3
+    assert job.logs.count('committed with the same input') == 3
     assert {k: o['ETag'] for k, o in _objects(s3, 'run1/depth/').items()} == before
 
     # Other settings: every bag is redone, and the reason said.
@@ -228,7 +228,7 @@ def test_a_local_rerun_with_other_settings_reprocesses_and_says_why(tmp_path, ca
     assert (tmp_path / 'a_depth.commit.json').is_file()
     capsys.readouterr()
     assert process_bag.main([str(bag), '-o', str(out), *ARGS]) == 0
-    assert 'is committed with the same input' in capsys.readouterr().err
+    assert 'committed with the same input' in capsys.readouterr().err
     assert process_bag.main([str(bag), '-o', str(out), '--backend', 'sgbm',
                              '--max-disparity', '32', '--no-progress']) == 0
     assert 'settings changed: max_disparity 16 -> 32' in capsys.readouterr().err
