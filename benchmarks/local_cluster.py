@@ -103,23 +103,32 @@ def ray_head(num_cpus: int = 2, env: dict[str, str] | None = None) -> Iterator[R
     environment `env` (credentials, endpoint) is the head's, so its workers and jobs have it,
     as a cluster whose nodes export them before `ray start`. Stopped at the end."""
     temp_dir = Path(tempfile.mkdtemp(prefix='ray-', dir='/tmp'))  # short: Ray's socket paths
-    port, dashboard = free_port(), free_port()
-    low = free_port()
+    low = min(free_port(), 60000)  # the workers' ports: low .. low + 200
+    taken: set[int] = set()
+
+    def pick() -> int:  # a free port outside the workers' range, each once
+        while True:
+            port = free_port()
+            if port not in taken and not low <= port <= low + 200:
+                taken.add(port)
+                return port
+
+    port, dashboard = pick(), pick()
     env = {**os.environ, **(env or {}), 'RAY_USAGE_STATS_ENABLED': '0',
            'RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER': '0',
            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '93'}
     env.pop('RAY_ADDRESS', None)
     ray = str(Path(sys.executable).with_name('ray'))
     ports = {'--port': port, '--dashboard-port': dashboard,
-             '--node-manager-port': free_port(), '--object-manager-port': free_port(),
-             '--ray-client-server-port': free_port(), '--dashboard-agent-listen-port':
-             free_port(), '--dashboard-agent-grpc-port': free_port(),
-             '--runtime-env-agent-port': free_port(), '--metrics-export-port': free_port()}
+             '--node-manager-port': pick(), '--object-manager-port': pick(),
+             '--ray-client-server-port': pick(), '--dashboard-agent-listen-port': pick(),
+             '--dashboard-agent-grpc-port': pick(), '--runtime-env-agent-port': pick(),
+             '--metrics-export-port': pick()}
     command = [ray, 'start', '--head', '--block', '--node-ip-address', '127.0.0.1',
                '--num-cpus', str(num_cpus), '--num-gpus', '0', '--include-dashboard', 'true',
                '--dashboard-host', '127.0.0.1', '--temp-dir', str(temp_dir),
-               '--disable-usage-stats', '--min-worker-port', str(min(low, 60000)),
-               '--max-worker-port', str(min(low, 60000) + 200),
+               '--disable-usage-stats', '--min-worker-port', str(low),
+               '--max-worker-port', str(low + 200),
                *[str(x) for kv in ports.items() for x in kv]]
     log = open(temp_dir / 'head.log', 'w')  # noqa: SIM115  (closed in finally)
     proc = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT,

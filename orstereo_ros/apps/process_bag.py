@@ -13,13 +13,22 @@ frame processor (ros/pipeline/processor.py), so a bag gives what the node publis
 The search range (max_disparity, or min_disparity + disparity_range) is also the
 DisparityImage max_disparity.
 
-With --ray each bag (or each --window-seconds window of a bag, merged back in time order) is
-a Ray task: a local Ray on this machine's CPUs, or the cluster at --address. A task whose worker
-dies or raises is retried --retries times; the other bags go on meanwhile.
+With --ray each bag (or each --window-seconds window of a bag: the parts '<name>_0.mcap',
+'<name>_1.mcap', ... of one rosbag2 split bag, each committed on its own) is a Ray task: a local
+Ray on this machine's CPUs, the cluster at --address, or, in a `ray job submit` job, its
+cluster (RAY_ADDRESS). Inputs and outputs may be s3:// URIs (with --ray: each task copies its
+bag from the store to local scratch, processes it there, uploads the output, then commits it);
+credentials and endpoint come the standard way (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY,
+AWS_PROFILE, AWS_ENDPOINT_URL for MinIO or Ceph). A task whose worker dies or raises is retried
+--retries times; the other bags go on meanwhile.
 
-An output that reads back complete (marker 'orstereo_ros.status: complete' and its frame count)
-is skipped, so a rerun resumes where the last one stopped; --overwrite redoes it. An unfinished
-output of process_bag (interrupted, partial) is removed and redone.
+Each finished output gets a commit marker beside it ('<output>.commit.json', written last):
+the input's identity (each file's size and ETag or mtime), the settings that change outputs,
+the backend, the weights' SHA-256 and the package version. A rerun skips an output only when
+its marker matches this run and says why it redoes the others (no marker, input changed,
+settings changed: max_disparity 16 -> 32, ...); --overwrite redoes them all. An unfinished
+output of process_bag (interrupted, partial) is removed and redone. '<output>.lock' claims an
+output while a --ray run works on it: a second run leaves it alone.
 
 Bare .mcap files in a folder are separate bags; a folder is one (split) bag when it has a
 metadata.yaml, or only rosbag2-named files '<folder>_0.mcap', '<folder>_1.mcap', .... Bags found
