@@ -47,11 +47,13 @@ def confidence_map(left: torch.Tensor, warped: torch.Tensor, in_view: torch.Tens
         (1 - occ) x exp(-|update| / s_u) x exp(-residual / s_p) x in_view, where the residual
         is the 5x5 mean of |left - warped| (channel mean).
     """
-    residual = F.avg_pool2d((left - warped).abs().mean(dim=1, keepdim=True), 5, stride=1,
+    # in place where a temporary is new (the same arithmetic: -(a / s) is (-a) / s exactly)
+    residual = F.avg_pool2d((left - warped).abs_().mean(dim=1, keepdim=True), 5, stride=1,
                             padding=2, count_include_pad=False)
-    conf = (1.0 - occ.clamp(0.0, 1.0)) * torch.exp(-update.abs() / ConfidenceScales.update_px)
-    conf = conf * torch.exp(-residual / ConfidenceScales.photometric)
-    return (conf * in_view.float()).clamp(0.0, 1.0)
+    conf = (1.0 - occ.clamp(0.0, 1.0)) * update.abs().div_(ConfidenceScales.update_px).neg_() \
+        .exp_()
+    conf.mul_(residual.div_(ConfidenceScales.photometric).neg_().exp_())
+    return conf.mul_(in_view.float()).clamp_(0.0, 1.0)
 
 
 def tile_means(plan: TilePlan, values: torch.Tensor) -> torch.Tensor:

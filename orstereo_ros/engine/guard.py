@@ -40,10 +40,13 @@ without; at most 0.0005 px and -0.23 % with. 12 192x320 pairs (phase1_width 160)
 of phase 2's gains at more harm (margin 0: -0.46 % EPE on the detail set, -0.25 % on the
 small pairs, harm up to 0.034 px); 0.01 keeps almost none of them.
 
-Cost: two SSIM + L1 maps, one warp and a few box means; on the tiles refined only (`boxes`,
-each with its matches' columns), the whole image when every tile is. At 1920x1080 on 2
-(busy) CPU cores: 1.0 s for the whole image, 2.3 % of phase 2 on every tile (42 s); 0.4 s
-for the 3 of 12 tiles adaptive phase 2 refines, 5 % of its 7.7 s.
+Cost: two SSIM + L1 maps (the left image's statistics shared), one warp and a few box means;
+on the tiles refined only (`boxes`: each box with its halo, and the right image on the columns
+its matches reach; boxes of one crop shape in one batch), the whole image when every tile is.
+At 1920x1080 on 2 (busy) CPU cores, before the crops were narrowed and batched: 1.0 s for the
+whole image, 2.3 % of phase 2 on every tile (42 s); 0.4 s for the 3 of 12 tiles adaptive
+phase 2 refines, 5 % of its 7.7 s. At 3840x2160 (10 of 40 tiles, shared 2 cores, load 4-6):
+5.0 s before, 2.5 s after (docs/BENCHMARKS.md, issue 32).
 """
 
 from __future__ import annotations
