@@ -527,6 +527,9 @@ class Adaptation:
         seconds = float(self.progress.get('seconds', 0.0))
         to_channels_last(self.model)
         self.model.train()
+        if cfg.trains == 'base':  # no gradient is computed for the rest (a faster backward)
+            for name, param in self.model.named_parameters():
+                param.requires_grad_(name.startswith(BASE_MODULES))
         opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=1e-5)
         if self.progress:
             opt.load_state_dict(torch.load(self.state_dir / 'optimizer.pt',
