@@ -451,8 +451,12 @@ def _ours(output: Location) -> bool:
         names = [str(e['name']).rsplit('/', 1)[-1] for e in store.listing(output)]
         if any(n.endswith(MARKER_SUFFIX) for n in names):
             return True
-        if METADATA_FILE not in names:
-            return False
+        if METADATA_FILE not in names:  # an upload cut before its metadata.yaml?
+            first = sorted(n for n in names if n.endswith('.mcap'))[:1]
+            if not first:
+                return False
+            store.download(output.child(first[0]), Path(tmp) / first[0])
+            return is_output_bag(Path(tmp) / first[0])
         local = Path(tmp) / output.name
         store.download(output.child(METADATA_FILE), local / METADATA_FILE)
         return yaml.safe_load((local / METADATA_FILE).read_text()).get(

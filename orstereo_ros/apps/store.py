@@ -189,6 +189,7 @@ def info(loc: Location) -> dict[str, Any] | None:
     fs = filesystem(loc)
     with translated(loc, 'cannot look up'):
         try:
+            fs.invalidate_cache(loc.path)  # other processes write here: never a cached answer
             return fs.info(loc.path)
         except FileNotFoundError:
             return None

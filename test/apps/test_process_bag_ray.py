@@ -218,3 +218,21 @@ def test_a_task_that_dies_on_every_attempt_is_reported_and_the_other_bags_comple
     assert output_state(out / 'a_depth') is OutputState.MISSING  # nothing left behind
     assert output_state(out / 'b_depth') is OutputState.COMPLETE
     assert _leftovers(out) == []
+
+
+def test_a_task_past_its_timeout_is_cancelled_and_its_bag_reported_with_its_attempts(tmp_path):
+    bag = _sample(tmp_path / 't', frames=3, seed=9)
+    pids = tmp_path / 'pids'
+    pids.mkdir()
+    (pids / 'bag0.hold').touch()  # the task waits at its first frame: past the timeout
+    out, summary = tmp_path / 'out_depth', tmp_path / 'summary.json'
+    start = time.monotonic()
+    status = process_bag.main(['--backend', 'sgbm', str(bag), '--out', str(out), '--ray',
+                               '--task-timeout', '4', '--max-in-flight', '1', '--pid-dir',
+                               str(pids), '--summary', str(summary), *ARGS])
+    assert status == 1 and time.monotonic() - start < 40
+    (entry,) = json.loads(summary.read_text())['bags']
+    assert entry['status'] == 'failed' and entry['attempts'] == 1
+    assert 'timed out: attempt 1 ran past 4 s and was cancelled' in entry['error']
+    assert output_state(out) is OutputState.MISSING
+    assert not (tmp_path / 'out_depth.lock').exists()
