@@ -79,10 +79,14 @@ def run(bags: int = 8, frames: int = 16, size: str = '320x240', backend: str = '
                     f's3://{BUCKET}/flights/', '-o', f's3://{BUCKET}/depth-{count}/', '--ray',
                     *args])
             done = [b for b in summary['bags'] if b['status'] == 'done']
+            pages = client.get_paginator('list_objects_v2').paginate(
+                Bucket=BUCKET, Prefix=f'depth-{count}/')
+            size_out = sum(o['Size'] for page in pages for o in page.get('Contents', []))
             task_s = sum(b['task_s'] for b in done)
             moved = sum(b['download_s'] + b['upload_s'] for b in done)
             out['runs'].append({
                 'workers': count, 'job_s': wall, 'fleet_s': summary['wall_s'],
+                'output_mb': size_out / 1e6,
                 'bags_done': len(done), 'bags_per_hour_job': len(done) / wall * 3600,
                 'bags_per_hour_fleet': len(done) / summary['wall_s'] * 3600,
                 'task_s_per_bag': task_s / max(len(done), 1),
@@ -106,7 +110,8 @@ def markdown(r: dict[str, Any]) -> str:
                     f'{run["bags_per_hour_job"]:.0f} | {run["bags_per_hour_fleet"]:.0f} | '
                     f'{run["task_s_per_bag"]:.2f} | {run["download_s"]:.2f} | '
                     f'{run["upload_s"]:.2f} | {100 * run["transfer_share"]:.1f} % |')
-    rows += ['', f'In-process on local disk, same bags: {r["in_process_s"]:.1f} s '
+    rows += ['', f'Output: {r["runs"][0]["output_mb"]:.1f} MB (markers included). '
+             f'In-process on local disk, same bags: {r["in_process_s"]:.1f} s '
              f'({r["bags"] / r["in_process_s"] * 3600:.0f} bags/hour).']
     return '\n'.join(rows)
 
