@@ -21,6 +21,7 @@ BENCHMARKS = {
     'fleet': 'process_bag --ray against the in-process path over rendered bags',
     'render': 'rendered training pairs per second',
     'adaptive_tiles': 'which phase-1 evidence predicts the phase-2 tiles that lower the error',
+    'stages': "where one frame's time goes, stage by stage, against SGBM in the same process",
 }
 
 
