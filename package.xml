@@ -15,13 +15,14 @@
        key (ROS packages by name; Python packages with the keys of rosdistro's
        rosdep/python.yaml, pip keys among them: mcap-ros2-support, python3-onnxruntime-pip,
        python3-simplejpeg-pip); test/test_package_dependencies.py checks it.
-       Five imports have no rosdep key in rosdistro and are pip requirements instead
+       Seven imports have no rosdep key in rosdistro and are pip requirements instead
        (README, "In a ROS 2 workspace"):
          safetensors        (import safetensors: model checkpoints)
          mcap               (import mcap: bag reader and writer)
          ray                (import ray: process_bag on Ray, a fleet of bags as tasks)
+         fsspec, s3fs       (import fsspec, s3fs: process_bag on s3:// inputs and outputs)
          onnx, onnxscript   (import onnx, onnxscript: python -m orstereo_ros.export only)
-       pip install safetensors mcap ray onnx onnxscript -->
+       pip install safetensors mcap ray fsspec s3fs onnx onnxscript -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

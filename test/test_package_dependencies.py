@@ -41,10 +41,12 @@ ROSDEP_KEYS = {
 # import name -> PyPI name, for the imports without a rosdep key in rosdistro's python.yaml
 # (package.xml comment, README)
 PIP_ONLY = {
+    'fsspec': 'fsspec',
     'mcap': 'mcap',
     'onnx': 'onnx',
     'onnxscript': 'onnxscript',
     'ray': 'ray',
+    's3fs': 's3fs',
     'safetensors': 'safetensors',
 }
 FIRST_PARTY = {'orstereo_ros', 'test', 'benchmarks', 'experiments'}  # this repository's

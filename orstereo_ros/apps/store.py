@@ -128,6 +128,10 @@ def filesystem(loc: Location) -> Any:
 
         kwargs: dict[str, Any] = {}
         if loc.protocol == 's3':
+            try:
+                import s3fs  # noqa: F401  (fsspec's s3:// back end)
+            except ImportError as err:
+                raise StoreError(f'{loc}: s3:// needs s3fs (pip install s3fs)') from err
             endpoint = os.environ.get('AWS_ENDPOINT_URL_S3') or os.environ.get(
                 'AWS_ENDPOINT_URL')
             kwargs = {'config_kwargs': {'connect_timeout': 10, 'read_timeout': 120,
