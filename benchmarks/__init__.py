@@ -18,7 +18,10 @@ BENCHMARKS = {
     'confidence': 'EPE and bad-2 per confidence decile on scenes with GT',
     'pointcloud': 'the 4K point cloud in every layout against cv2.reprojectImageTo3D',
     'dds_stream': 'a stereo stream through stereo_node over localhost DDS',
-    'fleet': 'process_bag --ray against the in-process path over rendered bags',
+    'fleet': 'process_bag --ray against the in-process path over rendered bags (--s3: '
+             'flights in S3 on a ray start --head cluster, bags/hour)',
+    'local_cluster': 'a moto S3 server and a Ray head on 127.0.0.1, as the fleet tests use '
+                     '(until Ctrl-C)',
     'render': 'rendered training pairs per second',
     'adaptive_tiles': 'which phase-1 evidence predicts the phase-2 tiles that lower the error',
     'stages': "where one frame's time goes, stage by stage, against SGBM in the same process",

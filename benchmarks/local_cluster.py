@@ -2,6 +2,9 @@
 Ray head started with `ray start --head`, jobs sent with `ray job submit`. For the fleet tests
 and `python -m benchmarks fleet --s3`; every port is on 127.0.0.1 and picked free.
 
+    python -m benchmarks local_cluster [--num-cpus 2]   # both, until Ctrl-C: try the
+                                                        # fleet's commands by hand
+
 The head runs as `ray start --head --block` in a session of its own, with its own
 --temp-dir and ports, so that stopping it (SIGTERM to that process, which stops what it
 started, then SIGKILL to its process group) touches no other Ray of this user: `ray stop`
@@ -23,7 +26,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ['JobResult', 'RayHead', 'S3Server', 'free_port', 'ray_head', 's3_server']
+__all__ = ['JobResult', 'RayHead', 'S3Server', 'free_port', 'main', 'ray_head', 's3_server']
 
 CREDENTIALS = {'AWS_ACCESS_KEY_ID': 'testing', 'AWS_SECRET_ACCESS_KEY': 'testing',
                'AWS_DEFAULT_REGION': 'us-east-1'}
@@ -177,3 +180,29 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
         os.killpg(proc.pid, signal.SIGKILL)
     with contextlib.suppress(subprocess.TimeoutExpired):
         proc.wait(timeout=10)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Start both, print the environment that reaches them, wait for Ctrl-C, stop both."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog='python -m benchmarks local_cluster', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--num-cpus', type=int, default=2)
+    p.add_argument('--bucket', default='flights')
+    args = p.parse_args(argv)
+    with s3_server() as s3, ray_head(args.num_cpus, env=s3.env) as head:
+        s3.client().create_bucket(Bucket=args.bucket)
+        exports = ' '.join(f'{k}={v}' for k, v in sorted(s3.env.items()))
+        print(f'S3 at {s3.endpoint} (bucket {args.bucket}), Ray head at {head.address}\n'
+              f'export {exports} RAY_ADDRESS={head.dashboard}\n'
+              f'ray job submit -- python -m orstereo_ros.process_bag s3://{args.bucket}/... '
+              f'--ray ...\nCtrl-C stops both.', flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            while True:
+                time.sleep(1)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
