@@ -11,6 +11,8 @@ where they reconstruct the left image better than the upsampled phase 1 does.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -166,6 +168,27 @@ class StereoEngine:
             where += f', {threads} thread{"s" if threads > 1 else ""}'
         note = f'; {self._choice}' if self._choice else ''
         self.runtime = f'{self.runner.runtime} ({where}{note})'
+        # onnxruntime on the CPU runs the network on its own threads; torch then computes
+        # only the engine's maps between the passes (warps, tile choice, blend, guard,
+        # confidence), elementwise or per-pixel ops with the same values on any thread
+        # count. They run on one torch thread: with two OpenMP threads on CPUs shared with
+        # other work, each op waits (spinning) for a preempted peer, 18x slower per op here
+        # under load (docs/BENCHMARKS.md, issue 32).
+        self._glue_threads = 1 if self.runner.runtime == 'onnxruntime' and \
+            self.device.type == 'cpu' else None
+
+    @contextmanager
+    def _glue(self) -> Iterator[None]:
+        """torch's threads for the engine's own maps (see _describe), restored after."""
+        before = torch.get_num_threads()
+        if self._glue_threads is None or self._glue_threads == before:
+            yield
+            return
+        torch.set_num_threads(self._glue_threads)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None, config: EngineConfig | None = None,
@@ -204,7 +227,8 @@ class StereoEngine:
         retries: list[Retry] = []
         while True:
             try:
-                result = self._infer_pair(left, right)
+                with self._glue():
+                    result = self._infer_pair(left, right)
             except torch.cuda.OutOfMemoryError as err:
                 batch = self.config.patch_batch
                 if batch <= 1:
@@ -273,7 +297,8 @@ class StereoEngine:
         phase-2 tiles refined out of all (None without phase 2). `host`: the same pair as
         (H, W, 3) float arrays, for the sgbm initializer (else it downloads the phase-1
         pair)."""
-        return self._infer_parts(left, right, host)[:5]
+        with self._glue():
+            return self._infer_parts(left, right, host)[:5]
 
     @torch.inference_mode()
     def _infer_parts(self, left: torch.Tensor, right: torch.Tensor,

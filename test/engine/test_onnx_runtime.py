@@ -53,6 +53,30 @@ def test_cpu_sessions_run_their_threads_without_spinning_between_nodes():
         assert session.get_session_options().get_session_config_entry(SPIN_ENTRY) == '0'
 
 
+def test_with_onnxruntime_on_the_cpu_the_engines_maps_run_on_one_torch_thread(pair):
+    """The network runs on onnxruntime's threads; torch's ops between the passes run on one
+    thread (the same values), and torch's thread count is restored after the frame."""
+    import torch
+
+    engine = StereoEngine.from_checkpoint(config=SMALL.replace(runtime='onnxruntime'))
+    torch_engine = StereoEngine.from_checkpoint(config=SMALL.replace(runtime='torch'))
+    seen = {}
+    for name, eng in (('onnxruntime', engine), ('torch', torch_engine)):
+        refine = eng.runner.refine
+
+        def spy(*args, refine=refine, name=name):
+            seen[name] = torch.get_num_threads()
+            return refine(*args)
+
+        eng.runner.refine = spy
+    before = torch.get_num_threads()
+    got = engine.infer(*pair)
+    assert seen['onnxruntime'] == 1 and torch.get_num_threads() == before
+    torch_engine.infer(*pair)
+    assert seen['torch'] == before == torch_engine.threads
+    assert got.phase2_tiles == (4, 4)
+
+
 def test_a_missing_onnx_dir_is_refused_naming_it_and_the_export_command(tmp_path):
     missing = tmp_path / 'nowhere'
     with pytest.raises(ConfigError, match=rf'onnx_dir {missing}: no such folder; export the '
