@@ -424,12 +424,11 @@ class _BagRun:
     started: float = 0.0
 
     def bag_result(self, status: str, **kwargs: Any) -> BagResult:
-        return BagResult(_shown(self.job.input, self.input), _shown(self.job.output,
-                                                                   self.output), status,
-                         **kwargs)
+        return BagResult(_shown(self.input), _shown(self.output), status, **kwargs)
 
 
-def _shown(given: Path | Location, loc: Location) -> Path | str:
+def _shown(loc: Location) -> Path | str:
+    """A Location as the summary shows it: a Path, or the URI."""
     return loc.local_path if loc.is_local else str(loc)
 
 
@@ -527,6 +526,8 @@ def _prepare(b: int, run: _BagRun, options: ProcessOptions, fleet: FleetOptions,
         run.tasks = [TaskSpec(f'bag{b}', bag, out, recipe, evaluate=True)]
         log(f'process_bag: processing {run.input} -> {out}: {run.reason}')
         return
+    if out.is_local and out.local_path.is_file():  # another layout's bare file: not a folder
+        _remove(out)
     store.remove(out.child(METADATA_FILE))
     keep: set[str] = set()
     for i, window in enumerate(run.windows):
@@ -538,8 +539,6 @@ def _prepare(b: int, run: _BagRun, options: ProcessOptions, fleet: FleetOptions,
             keep |= {part.name, marker_location(part).name}
             continue
         run.tasks.append(TaskSpec(f'bag{b}-w{i}', bag, part, wanted, window, i))
-    if out.is_local and out.local_path.is_file():
-        _remove(out)
     for entry in store.listing(out):  # other parts, another layout's files: not this plan's
         name = str(entry['name']).rstrip('/').rsplit('/', 1)[-1]
         if name not in keep:

@@ -20,14 +20,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from orstereo_ros.apps.marker import CommitMarker, Recipe, write_marker
+from orstereo_ros.apps.marker import CommitMarker, Recipe, marker_location, write_marker
 from orstereo_ros.apps.process import (
     STATUS_KEY,
     ProcessOptions,
     make_backend,
     process_bag,
 )
-from orstereo_ros.apps.store import Location, StoredBag, download, upload
+from orstereo_ros.apps.store import Location, StoredBag, download, remove, upload
 from orstereo_ros.bag.metadata import METADATA_FILE, BagMetadata, FileInfo, TopicMetadata
 from orstereo_ros.bag.reader import BagReader, read_custom_data
 from orstereo_ros.engine.placement import ray_assignment
@@ -233,6 +233,10 @@ def run_task(spec: TaskSpec, options: ProcessOptions, topics: dict[str, str | No
     base = os.environ.get(SCRATCH_ENV) or None
     scratch = Path(tempfile.mkdtemp(prefix='orstereo-task-', dir=base))
     try:
+        # A retry starts from nothing: what an earlier attempt left at the destination (the
+        # driver claimed it and removed what it did not mean to keep) goes, marker first.
+        remove(marker_location(spec.output))
+        remove(spec.output)
         backend, worker['built'] = _engine(options, weights)
         worker['runtime'] = f'{backend.device}: {backend.runtime}'
         fetch_start = time.perf_counter()

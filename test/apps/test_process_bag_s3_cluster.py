@@ -276,3 +276,22 @@ def test_bad_uris_missing_credentials_and_an_unreachable_store_are_named(
     assert process_bag.main(['s3://flights/errors/in', *out]) == 2
     assert 'cannot reach the object store at http://127.0.0.1:' in capsys.readouterr().err
     assert store.parse('s3://flights/x/').path == 'flights/x'
+
+
+def test_a_task_attempt_after_one_that_uploaded_but_did_not_commit_starts_from_nothing(
+        tmp_path):
+    from orstereo_ros.apps.fleet_task import TaskSpec, run_task
+    from orstereo_ros.apps.marker import marker_location, read_marker, recipe_for
+
+    bag = _sample(tmp_path / 'a', seed=8)
+    found = store.stored_bag(store.parse(str(bag)))
+    out = store.parse(str(tmp_path / 'a_depth'))
+    options = ProcessOptions(progress=False).with_params(backend='sgbm', max_disparity=16)
+    spec = TaskSpec('bag0', found, out, recipe_for(found.identity(), options, None))
+    first = run_task(spec, options, None, None, None, None)
+    assert first['committed'] and read_marker(out) is not None
+    store.remove(marker_location(out))  # as if the attempt died between upload and marker
+    again = run_task(spec, options, None, None, None, None)
+    assert again['committed'] and again['error'] is None and again['frames'] == 3
+    assert read_marker(out).frames == 3
+    assert _payloads(tmp_path / 'a_depth') and not list(tmp_path.glob('*.incomplete-*'))
