@@ -158,18 +158,20 @@ def result_of(summary: ProcessSummary, epe: float | None = None) -> BagResult:
 
 
 def summary_table(results: Sequence[BagResult]) -> str:
-    """A Markdown table: one row per bag, then the totals."""
-    rows = ['| bag | status | frames | failures | s/frame | EPE px | output | error |',
-            '|---|---|---|---|---|---|---|---|']
+    """A Markdown table: one row per bag (with --ray its attempts and windows redone), then the
+    totals."""
+    rows = ['| bag | status | frames | failures | attempts | s/frame | EPE px | output | error |',
+            '|---|---|---|---|---|---|---|---|---|']
     for r in results:
         spf = '-' if r.seconds_per_frame is None else f'{r.seconds_per_frame:.3f}'
         epe = '-' if r.epe is None else f'{r.epe:.2f}'
         error = (r.error or '').replace('|', '/')[:120]
-        rows.append(f'| {r.input} | {r.status} | {r.frames} | {r.failures} | {spf} | {epe} | '
-                    f'{r.output} | {error} |')
+        rows.append(f'| {r.input} | {r.status} | {r.frames} | {r.failures} | '
+                    f'{r.attempts or "-"} | {spf} | {epe} | {r.output} | {error} |')
     failed = sum(r.failed for r in results)
     rows.append(f'| total: {len(results)} bags | {failed} failed | '
-                f'{sum(r.frames for r in results)} | {sum(r.failures for r in results)} | | | | |')
+                f'{sum(r.frames for r in results)} | {sum(r.failures for r in results)} | '
+                f'{sum(r.attempts for r in results)} | | | | |')
     return '\n'.join(rows)
 
 
