@@ -295,3 +295,21 @@ def test_a_task_attempt_after_one_that_uploaded_but_did_not_commit_starts_from_n
     assert again['committed'] and again['error'] is None and again['frames'] == 3
     assert read_marker(out).frames == 3
     assert _payloads(tmp_path / 'a_depth') and not list(tmp_path.glob('*.incomplete-*'))
+
+
+def test_a_claim_past_its_expiry_or_of_a_dead_local_driver_is_taken_over(tmp_path):
+    import socket
+
+    from orstereo_ros.apps.claims import claim
+
+    out = store.parse(str(tmp_path / 'a_depth'))
+    lock = tmp_path / 'a_depth.lock'
+    lock.write_text(json.dumps({'owner': 'other-host:1:ab', 'expires': time.time() - 1}))
+    mine = claim(out, 'me:1:cd')
+    assert not isinstance(mine, str) and json.loads(lock.read_text())['owner'] == 'me:1:cd'
+    assert claim(out, 'you:2:ef').startswith('me:1:cd until ')  # held: refused
+    mine.release()
+    assert not lock.exists()
+    dead = f'{socket.gethostname()}:{2**22 + 12345}:ab'  # above any pid_max: no such process
+    lock.write_text(json.dumps({'owner': dead, 'expires': time.time() + 600}))
+    assert not isinstance(claim(out, 'me:1:cd'), str)
