@@ -171,9 +171,11 @@ class StereoEngine:
         # onnxruntime on the CPU runs the network on its own threads; torch then computes
         # only the engine's maps between the passes (warps, tile choice, blend, guard,
         # confidence), elementwise or per-pixel ops with the same values on any thread
-        # count. They run on one torch thread: with two OpenMP threads on CPUs shared with
-        # other work, each op waits (spinning) for a preempted peer, 18x slower per op here
-        # under load (docs/BENCHMARKS.md, issue 32).
+        # count, except the tile means of the tile choice (a sum: within 1 ulp, which
+        # reorders two tiles only if their means agree to ~1e-7, as another machine's
+        # thread count would). They run on one torch thread: with two OpenMP threads on
+        # CPUs shared with other work, each op waits (spinning) for a preempted peer, 18x
+        # slower per op here under load (docs/BENCHMARKS.md, issue 32).
         self._glue_threads = 1 if self.runner.runtime == 'onnxruntime' and \
             self.device.type == 'cpu' else None
 
