@@ -17,6 +17,13 @@ phase-1 view (the default pipeline), refinement of the upsampled phase 1 on the 
 the proxy labels as one more term; and steps on rendered pairs with exact ground truth, so
 that what the renderer taught is not forgotten.
 
+What is trained (AdaptConfig.trains): by default only the base estimators of the network
+alone (BDE + BME), with SGBM's confident matches as the leading term (ADAPT_PROXY_WEIGHT);
+the refinement, so the default pipeline and phase 2, stays bit for bit as it was. Why: every
+adaptation of the refinement tried made the default pipeline's held-back photometric error
+worse (session 20, on the no-GT pairs: +2.6 to +6.4 %; session 18: the default's EPE +1.7 %).
+`trains='all'` with a refine / phase2 share in the mix adapts the refinement as well.
+
 Held back: with more than HOLD_OUT_MIN_FRAMES frames every HOLD_OUT_EVERY-th frame (evenly
 over the inputs) is never trained on; with fewer, the bottom HOLD_OUT_BAND of every frame's
 rows is never cropped. The guard (guard_scores) scores the start, and the weights every
@@ -80,6 +87,7 @@ MAX_HELD_OUT = 6  # pairs the guard scores (the first of the held-back ones, eve
 RENDERED_FULL_SHARE = 0.8  # rendered steps in phase-1 mode (the rest refine)
 RENDERED_SEED = 700_000_000  # rendered training pool (validation uses data.VALIDATION_SEED)
 MIN_PHASE2_WIDTH = 192  # narrower frames get no phase-2 view
+ADAPT_PROXY_WEIGHT = 1.0  # SelfSupervisedWeights.proxy in adaptation (training: 0.02)
 TRAINS = ('all', 'base')  # AdaptConfig.trains
 BASE_MODULES = ('bde.', 'bme.')  # the base estimators: phase 1 only
 
@@ -100,9 +108,10 @@ class AdaptationRejected(OrstereoError):
 class AdaptMix:
     """Shares of the four step kinds (normalised to sum 1)."""
 
-    phase1: float = 0.25  # the network alone on the phase-1 view (+ mirror)
-    refine: float = 0.15  # refine SGBM on the phase-1 view (the default pipeline)
-    phase2: float = 0.2  # refine the upsampled phase 1 on the full-resolution view
+    phase1: float = 0.6  # the network alone on the phase-1 view (+ mirror)
+    # refinement steps (with trains 'all' only; session 18's mix: .25 / .15 / .2 / .4)
+    refine: float = 0.0  # refine SGBM on the phase-1 view (the default pipeline)
+    phase2: float = 0.0  # refine the upsampled phase 1 on the full-resolution view
     rendered: float = 0.4  # rendered pairs with GT (RENDERED_FULL_SHARE in phase-1 mode)
 
     def kinds(self) -> tuple[tuple[str, ...], np.ndarray]:
@@ -123,7 +132,7 @@ class AdaptConfig:
     batch_size: int = 2
     crop_height: int = 256
     crop_width: int = 320
-    lr: float = 3e-5
+    lr: float = 1e-4
     warmup_steps: int = 20
     iters: int = 4
     phase1_width: int = EngineConfig.phase1_width
@@ -132,9 +141,12 @@ class AdaptConfig:
     # what the steps update: 'all' parameters, or only the 'base' estimators (BDE + BME) of
     # the network alone, leaving the refinement (the default pipeline, phase 2) as it was:
     # then there are no refinement steps and rendered steps run phase 1
-    trains: str = 'all'
+    trains: str = 'base'
     mix: AdaptMix = field(default_factory=AdaptMix)
-    weights: SelfSupervisedWeights = field(default_factory=SelfSupervisedWeights)
+    # the SGBM proxy labels lead on phase-1 steps: the network alone is far from SGBM on
+    # real pairs, and SGBM's confident matches teach it fastest (log, session 20)
+    weights: SelfSupervisedWeights = field(
+        default_factory=lambda: SelfSupervisedWeights(proxy=ADAPT_PROXY_WEIGHT))
     rendered_pool: int = 24  # rendered training samples (rendered once, at the start)
     validation_pairs: int = 8  # rendered validation pairs the guard scores
     tolerance: float = 0.02  # the guard: at most this much worse on any score
