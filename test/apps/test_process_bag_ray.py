@@ -13,12 +13,13 @@ from pathlib import Path
 
 import pytest
 
-from orstereo_ros import make_sample_bag, process_bag
+from orstereo_ros import process_bag
 from orstereo_ros.apps.fleet import start_local_ray
 from orstereo_ros.apps.process import OUTPUT_KEY, STATUS_KEY, OutputState, output_state
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter
 from orstereo_ros.stamps import stamp_ns
+from test.apps.tools import payloads, sample_bag
 
 ARGS = ['--backend', 'sgbm', '--max-disparity', '16', '--no-progress']
 
@@ -32,19 +33,6 @@ def local_ray():
     ray.shutdown()
 
 
-def _sample(path: Path, frames: int = 3, seed: int = 0) -> Path:
-    assert make_sample_bag.main([str(path), '--synthetic', '--size', '96x64', '--frames',
-                                 str(frames), '--max-disparity', '12', '--seed', str(seed)]) == 0
-    return path
-
-
-def _payloads(bag: Path) -> dict[str, list[bytes]]:
-    """{topic: serialized payloads in log-time order}."""
-    out: dict[str, list[bytes]] = {}
-    with BagReader(bag) as reader:
-        for item in reader.messages(decode=False):
-            out.setdefault(item.topic, []).append(bytes(item.data))
-    return out
 
 
 def _stamps(bag: Path, topic: str) -> list[int]:
@@ -72,9 +60,9 @@ def _kill_worker(pid_file: Path, killed: list[int], times: int = 1) -> None:
 
 def test_two_good_bags_match_the_in_process_outputs_and_a_truncated_one_is_reported(tmp_path):
     flights = tmp_path / 'flights'
-    _sample(flights / 'a', seed=1)
-    _sample(flights / 'b', seed=2)
-    bad = _sample(flights / 'c.mcap', seed=3)
+    sample_bag(flights / 'a', seed=1)
+    sample_bag(flights / 'b', seed=2)
+    bad = sample_bag(flights / 'c.mcap', seed=3)
     bad.write_bytes(bad.read_bytes()[:bad.stat().st_size // 3])
     ref = tmp_path / 'ref'
     assert process_bag.main(['--backend', 'sgbm',
@@ -85,7 +73,7 @@ def test_two_good_bags_match_the_in_process_outputs_and_a_truncated_one_is_repor
                                str(summary), *ARGS])
     assert status == 1
     for name in ('a_depth', 'b_depth'):
-        got, want = _payloads(out / name), _payloads(ref / name)
+        got, want = payloads(out / name), payloads(ref / name)
         assert sorted(got) == sorted(want)
         assert '/stereo/disparity' in got and len(got['/stereo/disparity']) == 3
         for topic in want:
@@ -105,7 +93,7 @@ def test_two_good_bags_match_the_in_process_outputs_and_a_truncated_one_is_repor
 
 
 def test_a_long_bag_split_into_windows_comes_back_in_order_without_gaps_or_repeats(tmp_path):
-    bag = _sample(tmp_path / 'long', frames=12, seed=4)
+    bag = sample_bag(tmp_path / 'long', frames=12, seed=4)
     ref = tmp_path / 'ref_depth'
     assert process_bag.main(['--backend', 'sgbm', str(bag), '-o', str(ref), *ARGS]) == 0
     out, summary = tmp_path / 'out_depth', tmp_path / 'summary.json'
@@ -117,13 +105,13 @@ def test_a_long_bag_split_into_windows_comes_back_in_order_without_gaps_or_repea
     left = _stamps(bag, '/stereo/left/image_rect')
     for topic in ('/stereo/disparity', '/stereo/points2', '/stereo/depth/image_rect'):
         assert _stamps(out, topic) == left, topic
-    assert _payloads(out) == _payloads(ref)
+    assert payloads(out) == payloads(ref)
     assert output_state(out) is OutputState.COMPLETE
     assert _leftovers(tmp_path) == []
 
 
 def test_a_worker_killed_mid_task_is_retried_and_the_output_is_complete(tmp_path):
-    bag = _sample(tmp_path / 'k', frames=3, seed=5)
+    bag = sample_bag(tmp_path / 'k', frames=3, seed=5)
     ref = tmp_path / 'ref_depth'
     assert process_bag.main(['--backend', 'sgbm', str(bag), '-o', str(ref), *ARGS]) == 0
     pids = tmp_path / 'pids'
@@ -142,19 +130,19 @@ def test_a_worker_killed_mid_task_is_retried_and_the_output_is_complete(tmp_path
     assert status == 0
     assert int((pids / 'bag0.pid').read_text()) != killed[0]  # a new worker ran the retry
     assert output_state(out) is OutputState.COMPLETE
-    assert _payloads(out) == _payloads(ref)
+    assert payloads(out) == payloads(ref)
     assert _leftovers(tmp_path) == []
 
 
 def test_a_rerun_skips_finished_bags_and_completes_unfinished_ones(tmp_path, capsys):
     flights = tmp_path / 'flights'
     for i, name in enumerate('abc'):
-        _sample(flights / name, seed=10 + i)
+        sample_bag(flights / name, seed=10 + i)
     out, summary = tmp_path / 'out', tmp_path / 'summary.json'
     assert process_bag.main(['--backend', 'sgbm',
                              str(flights), '--out', str(out), '--ray', *ARGS]) == 0
     kept = (out / 'a_depth' / 'a_depth_0.mcap').stat()
-    reference = {name: _payloads(out / f'{name}_depth') for name in 'bc'}
+    reference = {name: payloads(out / f'{name}_depth') for name in 'bc'}
     # b's output is lost; c's is an unfinished one (marked partial, no frames).
     shutil.rmtree(out / 'b_depth')
     shutil.rmtree(out / 'c_depth')
@@ -173,7 +161,7 @@ def test_a_rerun_skips_finished_bags_and_completes_unfinished_ones(tmp_path, cap
     assert (again.st_ino, again.st_mtime_ns) == (kept.st_ino, kept.st_mtime_ns)
     for name in 'bc':
         assert output_state(out / f'{name}_depth') is OutputState.COMPLETE
-        assert _payloads(out / f'{name}_depth') == reference[name]
+        assert payloads(out / f'{name}_depth') == reference[name]
     # The in-process path resumes the same way: everything is complete now.
     assert process_bag.main(['--backend', 'sgbm',
                              str(flights), '--out', str(out), '--summary', str(summary),
@@ -185,20 +173,20 @@ def test_a_rerun_skips_finished_bags_and_completes_unfinished_ones(tmp_path, cap
 def test_the_learned_backend_on_ray_gives_the_in_process_outputs_with_as_many_threads(tmp_path):
     # Ray gives a task's worker --cpus-per-task threads (OMP_NUM_THREADS); torch's float sums
     # depend on the thread count, so the in-process run gets the same 2 threads here.
-    bag = _sample(tmp_path / 'learned', frames=2, seed=6)
+    bag = sample_bag(tmp_path / 'learned', frames=2, seed=6)
     args = ['--backend', 'orstereo', '--max-disparity', '16', '--no-progress']
     ref, out = tmp_path / 'ref_depth', tmp_path / 'out_depth'
     assert process_bag.main(['--backend', 'sgbm', str(bag), '-o', str(ref), *args]) == 0
     assert process_bag.main(['--backend', 'sgbm',
                              str(bag), '--out', str(out), '--ray', '--cpus-per-task', '2',
                              *args]) == 0
-    assert _payloads(out) == _payloads(ref)
+    assert payloads(out) == payloads(ref)
 
 
 def test_a_task_that_dies_on_every_attempt_is_reported_and_the_other_bags_complete(tmp_path):
     flights = tmp_path / 'flights'
-    _sample(flights / 'a', seed=7)
-    _sample(flights / 'b', seed=8)
+    sample_bag(flights / 'a', seed=7)
+    sample_bag(flights / 'b', seed=8)
     pids = tmp_path / 'pids'
     pids.mkdir()
     (pids / 'bag0.hold').touch()
@@ -221,7 +209,7 @@ def test_a_task_that_dies_on_every_attempt_is_reported_and_the_other_bags_comple
 
 
 def test_a_task_past_its_timeout_is_cancelled_and_its_bag_reported_with_its_attempts(tmp_path):
-    bag = _sample(tmp_path / 't', frames=3, seed=9)
+    bag = sample_bag(tmp_path / 't', frames=3, seed=9)
     pids = tmp_path / 'pids'
     pids.mkdir()
     (pids / 'bag0.hold').touch()  # the task waits at its first frame: past the timeout

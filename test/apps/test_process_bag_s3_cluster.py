@@ -17,11 +17,11 @@ import pytest
 import yaml
 
 from benchmarks.local_cluster import free_port, ray_head, s3_server
-from orstereo_ros import make_sample_bag, process_bag
+from orstereo_ros import process_bag
 from orstereo_ros.apps import store
 from orstereo_ros.apps.fleet import BagJob, FleetOptions, run_fleet
 from orstereo_ros.apps.process import ProcessOptions
-from orstereo_ros.bag.reader import BagReader
+from test.apps.tools import payloads, sample_bag
 
 ARGS = ['--backend', 'sgbm', '--max-disparity', '16', '--no-progress']
 BUCKET = 'flights'
@@ -51,10 +51,9 @@ def cluster(s3):
         yield head
 
 
+
 def _sample(path: Path, frames: int = 3, seed: int = 0) -> Path:
-    assert make_sample_bag.main([str(path), '--synthetic', '--size', '64x48', '--frames',
-                                 str(frames), '--max-disparity', '12', '--seed', str(seed)]) == 0
-    return path
+    return sample_bag(path, frames, seed, size='64x48')
 
 
 def _upload(s3, local: Path, key: str) -> None:
@@ -80,13 +79,6 @@ def _download(s3, prefix: str, target: Path) -> Path:
         s3.client().download_file(BUCKET, key, str(path))
     return target
 
-
-def _payloads(bag: Path) -> dict[str, list[bytes]]:
-    out: dict[str, list[bytes]] = {}
-    with BagReader(bag) as reader:
-        for item in reader.messages(decode=False):
-            out.setdefault(item.topic, []).append(bytes(item.data))
-    return out
 
 
 def _submit(cluster, *args: str):
@@ -124,7 +116,7 @@ def test_flights_in_s3_on_a_ray_cluster_match_local_processing_and_reruns_know_w
     assert [found[n]['status'] for n in ('a', 'b', 'c.mcap')] == ['done'] * 3
     for name in ('a_depth', 'b_depth', 'c_depth'):
         got = _download(s3, f'run1/depth/{name}', tmp_path / 'got' / name)
-        assert _payloads(got) == _payloads(ref / name)
+        assert payloads(got) == payloads(ref / name)
     assert found['d.mcap']['status'] == 'failed' and 'truncated' in found['d.mcap']['error']
     assert found['d.mcap']['attempts'] == 1
     assert 'truncated' in job.logs
@@ -218,7 +210,7 @@ def test_a_worker_killed_mid_window_fails_with_its_attempts_and_a_rerun_redoes_t
     assert meta['relative_file_paths'] == [f'long_depth_{i}.mcap' for i in range(4)]
     assert meta['custom_data']['orstereo_ros.status'] == 'complete'
     assert meta['message_count'] == sum(f['message_count'] for f in meta['files'])
-    assert _payloads(got) == _payloads(ref)
+    assert payloads(got) == payloads(ref)
 
 
 def test_a_local_rerun_with_other_settings_reprocesses_and_says_why(tmp_path, capsys):
@@ -294,7 +286,7 @@ def test_a_task_attempt_after_one_that_uploaded_but_did_not_commit_starts_from_n
     again = run_task(spec, options, None, None, None, None)
     assert again['committed'] and again['error'] is None and again['frames'] == 3
     assert read_marker(out).frames == 3
-    assert _payloads(tmp_path / 'a_depth') and not list(tmp_path.glob('*.incomplete-*'))
+    assert payloads(tmp_path / 'a_depth') and not list(tmp_path.glob('*.incomplete-*'))
 
 
 def test_a_claim_past_its_expiry_or_of_a_dead_local_driver_is_taken_over(tmp_path):

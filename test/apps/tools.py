@@ -1,5 +1,5 @@
 """Real `python -m orstereo_ros.replay` and `record` processes for the app tests, with DDS on
-localhost in a domain of the test's own."""
+localhost in a domain of the test's own; small synthetic sample bags and their payloads."""
 
 from __future__ import annotations
 
@@ -30,3 +30,23 @@ def replay(bag: Path, *options: str, env: dict[str, str], timeout: float = 60.0
     return subprocess.run(
         [sys.executable, '-m', 'orstereo_ros.replay', str(bag), '--no-progress', *options],
         env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def sample_bag(path: Path, frames: int = 3, seed: int = 0, size: str = '96x64') -> Path:
+    """A small synthetic stereo bag (make_sample_bag) at `path`."""
+    from orstereo_ros import make_sample_bag
+
+    assert make_sample_bag.main([str(path), '--synthetic', '--size', size, '--frames',
+                                 str(frames), '--max-disparity', '12', '--seed', str(seed)]) == 0
+    return path
+
+
+def payloads(bag: Path) -> dict[str, list[bytes]]:
+    """{topic: serialized payloads in log-time order}."""
+    from orstereo_ros.bag.reader import BagReader
+
+    out: dict[str, list[bytes]] = {}
+    with BagReader(bag) as reader:
+        for item in reader.messages(decode=False):
+            out.setdefault(item.topic, []).append(bytes(item.data))
+    return out
