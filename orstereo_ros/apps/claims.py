@@ -5,16 +5,20 @@ a driver of this host whose process is gone, is taken over."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
 import socket
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 from orstereo_ros.apps.store import Location, create_exclusive, read_bytes, remove, write_bytes
+from orstereo_ros.errors import OrstereoError
 
-__all__ = ['LOCK_SUFFIX', 'Claim', 'claim', 'driver_id']
+__all__ = ['LOCK_SUFFIX', 'Claim', 'claim', 'driver_id', 'kept']
 
 LOCK_SUFFIX = '.lock'
 DEFAULT_TTL_S = 600.0
@@ -88,3 +92,25 @@ def claim(output: Location, owner: str, ttl_s: float = DEFAULT_TTL_S) -> Claim |
             return f'{holder} until {time.strftime("%H:%M:%S", time.gmtime(expires))} UTC'
         remove(loc)  # expired (its driver died) or gone meanwhile: take it over
     return 'another run (it claimed the output again meanwhile)'
+
+
+@contextlib.contextmanager
+def kept(held: Claim) -> Iterator[Claim]:
+    """Keep `held` refreshed (every ttl_s / 3, in a thread) while the block runs; release it
+    after. A failed refresh is retried at the next turn (the claim lapses only after ttl_s)."""
+    stop = threading.Event()
+
+    def keep() -> None:
+        while not stop.wait(held.ttl_s / 3):
+            with contextlib.suppress(OSError, OrstereoError):
+                held.refresh()
+
+    keeper = threading.Thread(target=keep, name='claim-keeper', daemon=True)
+    keeper.start()
+    try:
+        yield held
+    finally:
+        stop.set()
+        keeper.join()
+        with contextlib.suppress(OSError, OrstereoError):
+            held.release()

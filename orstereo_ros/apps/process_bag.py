@@ -28,7 +28,7 @@ the backend, the weights' SHA-256 and the package version. A rerun skips an outp
 its marker matches this run and says why it redoes the others (no marker, input changed,
 settings changed: max_disparity 16 -> 32, ...); --overwrite redoes them all. An unfinished
 output of process_bag (interrupted, partial) is removed and redone. '<output>.lock' claims an
-output while a --ray run works on it: a second run leaves it alone.
+output while a run (in-process or --ray) works on it: a second run leaves it alone.
 
 Bare .mcap files in a folder are separate bags; a folder is one (split) bag when it has a
 metadata.yaml, or only rosbag2-named files '<folder>_0.mcap', '<folder>_1.mcap', .... Bags found
@@ -59,6 +59,7 @@ from pathlib import Path
 
 from orstereo_ros import signals
 from orstereo_ros.apps import store
+from orstereo_ros.apps.claims import claim, driver_id, kept
 from orstereo_ros.apps.fleet import (
     BagJob,
     BagResult,
@@ -156,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help='cancel an attempt that runs longer (its bag fails; default: none)')
     ray.add_argument('--max-in-flight', type=int, metavar='N',
                      help='tasks submitted at once (default: 2 per task slot of the cluster)')
-    ray.add_argument('--claim-seconds', type=float, default=600.0, metavar='S',
+    p.add_argument('--claim-seconds', type=float, default=600.0, metavar='S',
                      help="a claim ('<output>.lock') not refreshed for this long is taken over "
                      '(a driver that died; default 600)')
     ray.add_argument('--pid-dir', type=Path, help=argparse.SUPPRESS)  # test hook (fleet.py)
@@ -472,6 +473,7 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
     several = len(bags) > 1
     status = 0
     backend = None
+    owner = driver_id()
     digest: list[str | None] = []  # the weights' SHA-256, read once
     for bag in bags:
         out = _output_for(bag, args.output, several)
@@ -490,19 +492,28 @@ def _process_all(bags: list[Path], args: argparse.Namespace, options: ProcessOpt
                                          int(data.get(FAILURES_KEY, 0)),
                                          reason='committed output matches'))
                 continue
-            if state in (OutputState.COMPLETE, OutputState.INCOMPLETE):
-                reason = '; '.join(why) if state is OutputState.COMPLETE and why else \
-                    '--overwrite' if state is OutputState.COMPLETE else 'unfinished'
-                print(f'process_bag: processing {bag} again: {reason}', file=sys.stderr)
-                store.remove(marker_location(store.parse(str(out))))
-                remove_output(out)
-            if backend is None:
-                with signals.interruptible():  # loading weights: a second signal leaves it
-                    backend = make_backend(options)
-                signals.raise_if_stopped()  # a signal while it loaded: no output
-            summary = process_bag(bag, out, options, backend=backend, topics=topics,
-                                  log=lambda text: print(text, file=sys.stderr))
-            _commit(out, recipe, summary)
+            held = claim(store.parse(str(out)), owner, args.claim_seconds)
+            if isinstance(held, str):
+                print(f'process_bag: {bag}: {out} is claimed by another run ({held}); left '
+                      'alone', file=sys.stderr)
+                results.append(BagResult(bag, out, 'claimed',
+                                         error=f'{out} is claimed by another run ({held})'))
+                status = 1
+                continue
+            with kept(held):
+                if state in (OutputState.COMPLETE, OutputState.INCOMPLETE):
+                    reason = '; '.join(why) if state is OutputState.COMPLETE and why else \
+                        '--overwrite' if state is OutputState.COMPLETE else 'unfinished'
+                    print(f'process_bag: processing {bag} again: {reason}', file=sys.stderr)
+                    store.remove(marker_location(store.parse(str(out))))
+                    remove_output(out)
+                if backend is None:
+                    with signals.interruptible():  # loading weights: a second signal leaves it
+                        backend = make_backend(options)
+                    signals.raise_if_stopped()  # a signal while it loaded: no output
+                summary = process_bag(bag, out, options, backend=backend, topics=topics,
+                                      log=lambda text: print(text, file=sys.stderr))
+                _commit(out, recipe, summary)
             summaries.append(summary)
             results.append(result_of(summary, _epe_if_wanted(args, summary)))
             for error in summary.errors:

@@ -305,3 +305,31 @@ def test_a_claim_past_its_expiry_or_of_a_dead_local_driver_is_taken_over(tmp_pat
     dead = f'{socket.gethostname()}:{2**22 + 12345}:ab'  # above any pid_max: no such process
     lock.write_text(json.dumps({'owner': dead, 'expires': time.time() + 600}))
     assert not isinstance(claim(out, 'me:1:cd'), str)
+
+
+def test_an_output_claimed_by_another_run_is_left_alone_in_process_too(tmp_path, capsys):
+    bag = _sample(tmp_path / 'a', seed=9)
+    out = tmp_path / 'a_depth'
+    lock = tmp_path / 'a_depth.lock'
+    lock.write_text(json.dumps({'owner': 'other-host:1:ab', 'expires': time.time() + 600}))
+    assert process_bag.main([str(bag), '-o', str(out), *ARGS]) == 1
+    assert 'claimed by another run (other-host:1:ab' in capsys.readouterr().err
+    assert not out.exists() and json.loads(lock.read_text())['owner'] == 'other-host:1:ab'
+    # its claim expired (that run died): taken over, processed, and the claim given up
+    lock.write_text(json.dumps({'owner': 'other-host:1:ab', 'expires': time.time() - 1}))
+    assert process_bag.main([str(bag), '-o', str(out), *ARGS]) == 0
+    assert out.is_dir() and not lock.exists()
+
+
+def test_a_kept_claim_is_refreshed_while_its_run_works_and_given_up_after(tmp_path):
+    from orstereo_ros.apps.claims import claim, kept
+
+    out = store.parse(str(tmp_path / 'a_depth'))
+    lock = tmp_path / 'a_depth.lock'
+    held = claim(out, 'this-host:1:cd', ttl_s=0.6)
+    first = json.loads(lock.read_text())['expires']
+    with kept(held):
+        time.sleep(0.5)  # past one refresh (every ttl / 3)
+        assert json.loads(lock.read_text())['expires'] > first
+        assert isinstance(claim(out, 'other-host:2:ef', ttl_s=0.6), str)
+    assert not lock.exists()
