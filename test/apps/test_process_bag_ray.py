@@ -4,9 +4,7 @@ order, a killed worker retried, and a rerun that resumes."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
 import threading
 import time
 from pathlib import Path
@@ -19,7 +17,7 @@ from orstereo_ros.apps.process import OUTPUT_KEY, STATUS_KEY, OutputState, outpu
 from orstereo_ros.bag.reader import BagReader
 from orstereo_ros.bag.writer import TEMPORARY_MARK, BagWriter
 from orstereo_ros.stamps import stamp_ns
-from test.apps.tools import payloads, sample_bag
+from test.apps.tools import kill_announced, payloads, sample_bag
 
 ARGS = ['--backend', 'sgbm', '--max-disparity', '16', '--no-progress']
 
@@ -42,20 +40,6 @@ def _stamps(bag: Path, topic: str) -> list[int]:
 
 def _leftovers(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if TEMPORARY_MARK in p.name)
-
-
-def _kill_worker(pid_file: Path, killed: list[int], times: int = 1) -> None:
-    """SIGKILL the worker that writes `pid_file`, `times` times (each time a new pid)."""
-    deadline = time.monotonic() + 60
-    while len(killed) < times and time.monotonic() < deadline:
-        try:
-            pid = int(pid_file.read_text())
-        except (FileNotFoundError, ValueError):
-            pid = 0
-        if pid and pid not in killed:
-            os.kill(pid, signal.SIGKILL)
-            killed.append(pid)
-        time.sleep(0.05)
 
 
 def test_two_good_bags_match_the_in_process_outputs_and_a_truncated_one_is_reported(tmp_path):
@@ -118,7 +102,7 @@ def test_a_worker_killed_mid_task_is_retried_and_the_output_is_complete(tmp_path
     pids.mkdir()
     (pids / 'bag0.hold').touch()  # the first attempt waits at its first frame
     killed: list[int] = []
-    killer = threading.Thread(target=_kill_worker, args=(pids / 'bag0.pid', killed),
+    killer = threading.Thread(target=kill_announced, args=(pids / 'bag0.pid', killed),
                               daemon=True)
     killer.start()
     out = tmp_path / 'out_depth'
@@ -191,7 +175,7 @@ def test_a_task_that_dies_on_every_attempt_is_reported_and_the_other_bags_comple
     pids.mkdir()
     (pids / 'bag0.hold').touch()
     killed: list[int] = []
-    killer = threading.Thread(target=_kill_worker, args=(pids / 'bag0.pid', killed),
+    killer = threading.Thread(target=kill_announced, args=(pids / 'bag0.pid', killed),
                               daemon=True)
     killer.start()
     out, summary = tmp_path / 'out', tmp_path / 'summary.json'

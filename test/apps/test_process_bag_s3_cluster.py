@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 import threading
 import time
@@ -21,7 +20,7 @@ from orstereo_ros import process_bag
 from orstereo_ros.apps import store
 from orstereo_ros.apps.fleet import BagJob, FleetOptions, run_fleet
 from orstereo_ros.apps.process import ProcessOptions
-from test.apps.tools import payloads, sample_bag
+from test.apps.tools import kill_announced, payloads, sample_bag
 
 ARGS = ['--backend', 'sgbm', '--max-disparity', '16', '--no-progress']
 BUCKET = 'flights'
@@ -151,19 +150,12 @@ def test_flights_in_s3_on_a_ray_cluster_match_local_processing_and_reruns_know_w
 def _kill_window(pid_file: Path, hold: Path, killed: list[int], times: int) -> None:
     """SIGKILL the worker that announces itself in `pid_file` (waiting in its hold) `times`
     times; before each kill the hold is put back, so that the retry waits there too."""
-    deadline = time.monotonic() + 120
-    while len(killed) < times and time.monotonic() < deadline:
-        try:
-            pid = int(pid_file.read_text())
-        except (FileNotFoundError, ValueError):
-            pid = 0
-        if pid and pid not in killed:
-            if len(killed) + 1 < times:
-                hold.touch()
-            time.sleep(0.2)
-            os.kill(pid, signal.SIGKILL)
-            killed.append(pid)
-        time.sleep(0.05)
+    def put_back_hold(kills: int) -> None:
+        if kills + 1 < times:
+            hold.touch()
+        time.sleep(0.2)
+
+    kill_announced(pid_file, killed, times, timeout=120, before_kill=put_back_hold)
 
 
 def test_a_worker_killed_mid_window_fails_with_its_attempts_and_a_rerun_redoes_that_window(

@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 
@@ -50,3 +50,24 @@ def payloads(bag: Path) -> dict[str, list[bytes]]:
         for item in reader.messages(decode=False):
             out.setdefault(item.topic, []).append(bytes(item.data))
     return out
+
+
+def kill_announced(pid_file: Path, killed: list[int], times: int = 1, timeout: float = 60.0,
+                   before_kill: Callable[[int], None] | None = None) -> None:
+    """SIGKILL the worker that writes its pid to `pid_file`, `times` times (each time a new
+    pid, appended to `killed`); `before_kill(number of kills so far)` runs before each."""
+    import signal
+    import time
+
+    deadline = time.monotonic() + timeout
+    while len(killed) < times and time.monotonic() < deadline:
+        try:
+            pid = int(pid_file.read_text())
+        except (FileNotFoundError, ValueError):
+            pid = 0
+        if pid and pid not in killed:
+            if before_kill is not None:
+                before_kill(len(killed))
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+        time.sleep(0.05)
