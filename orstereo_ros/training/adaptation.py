@@ -92,14 +92,6 @@ TRAINS = ('all', 'base')  # AdaptConfig.trains
 BASE_MODULES = ('bde.', 'bme.')  # the base estimators: phase 1 only
 
 
-def base_only(model: torch.nn.Module) -> None:
-    """Drop the gradients of every parameter outside the base estimators (the optimizer then
-    leaves those parameters, and their moments, untouched this step)."""
-    for name, param in model.named_parameters():
-        if not name.startswith(BASE_MODULES):
-            param.grad = None
-
-
 class AdaptationRejected(OrstereoError):
     """The guard found the adapted weights worse than the start (message says where)."""
 
@@ -539,7 +531,7 @@ class Adaptation:
         seconds = float(self.progress.get('seconds', 0.0))
         to_channels_last(self.model)
         self.model.train()
-        if cfg.trains == 'base':  # no gradient is computed for the rest (a faster backward)
+        if cfg.trains == 'base':  # no gradient for the rest: the optimizer leaves it untouched
             for name, param in self.model.named_parameters():
                 param.requires_grad_(name.startswith(BASE_MODULES))
         opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=1e-5)
@@ -595,8 +587,6 @@ class Adaptation:
                             self.proxy_weights)
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
-                    if cfg.trains == 'base':
-                        base_only(self.model)
                     grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
                     if torch.isfinite(grad_norm):
                         opt.step()
