@@ -60,6 +60,14 @@
     # [live, network | sgbm] phase-1 initial disparity: sgbm (OpenCV SGBM, refined by RRU + NLR)
     #   or network (BDE + BME)
     initializer: sgbm
+    # [live, photometric | none] with initializer sgbm: photometric (per pixel, the refinement
+    #   of SGBM is kept only where its 7x7-window reconstruction error is below SGBM's by
+    #   sgbm_guard_margin, as phase2_guard judges phase 2; SGBM where the refinement is no
+    #   better, the refinement where SGBM found no match) or none (the refinement as it comes)
+    sgbm_guard: photometric
+    # [live, 0..1] photometric sgbm guard: how much lower the refined window error must be (the
+    #   units of phase2_guard_margin; 0 = any improvement)
+    sgbm_guard_margin: 0.005
     # [live, 1..4096] disparity search range at full resolution (px); sgbm rounds it up to a
     #   multiple of 16
     max_disparity: 256

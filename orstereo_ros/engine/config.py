@@ -85,6 +85,16 @@ class EngineConfig:
                                          'improvement)', low=0.0, high=1.0)
     initializer: str = setting('sgbm', 'phase-1 initial disparity: sgbm (OpenCV SGBM, refined '
                                'by RRU + NLR) or network (BDE + BME)', choices=INITIALIZERS)
+    sgbm_guard: str = setting('photometric', 'with initializer sgbm: photometric (per pixel, the '
+                              'refinement of SGBM is kept only where its 7x7-window '
+                              'reconstruction error is below SGBM\'s by sgbm_guard_margin, as '
+                              'phase2_guard judges phase 2; SGBM where the refinement is no '
+                              'better, the refinement where SGBM found no match) or none (the '
+                              'refinement as it comes)', choices=PHASE2_GUARDS)
+    sgbm_guard_margin: float = setting(0.005, 'photometric sgbm guard: how much lower the '
+                                       'refined window error must be (the units of '
+                                       'phase2_guard_margin; 0 = any improvement)', low=0.0,
+                                       high=1.0)
     max_disparity: int = setting(256, 'disparity search range at full resolution (px); sgbm '
                                  'rounds it up to a multiple of 16', low=1, high=4096)
     # Not a setting: set by the backend's name (orstereo_phase1 stops after phase 1).

@@ -369,8 +369,12 @@ class StereoEngine:
             d0, o0 = self._sgbm_init(left, right, max_disparity, host)
             timings['sgbm_init'] = time.perf_counter() - t
             # Phase 1 is one pass over the whole (small) pair, as the network's own.
-            warped, _ = warp_by_disparity(right, d0)
-            return self._refine_whole(left, warped, d0, o0, cfg.phase1_iterations)
+            warped, in_view = warp_by_disparity(right, d0)
+            d, o, u = self._refine_whole(left, warped, d0, o0, cfg.phase1_iterations)
+            if cfg.sgbm_guard == 'photometric':
+                d, u = guard_sgbm(left, right, d0, o0, d, u, cfg.sgbm_guard_margin, warped,
+                                  in_view)
+            return d, o, u
         padder = InputPadder(*left.shape[-2:], multiple=SIZE_MULTIPLE)
         outs = self.runner.phase1(padder.pad(left), padder.pad(right), cfg.phase1_iterations)
         return tuple(padder.unpad(x) for x in outs)
@@ -537,6 +541,20 @@ def _blend_in(boxes: list[tuple[int, int, int, int]], weight: torch.Tensor, init
         box = (..., slice(y0, y1), slice(x0, x1))
         out[box] = blend(weight[box], init[box], refined[box])
     return out
+
+
+def guard_sgbm(left: torch.Tensor, right: torch.Tensor, d_sgbm: torch.Tensor,
+               o_sgbm: torch.Tensor, d: torch.Tensor, u: torch.Tensor, margin: float,
+               warped: torch.Tensor, in_view: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """sgbm_guard photometric: the refined disparity d (and its last update u) per pixel
+    where it explains the pair better than SGBM's (engine.guard's rule, SGBM's failed
+    left-right checks left out of the window means), and wherever SGBM has no match (o_sgbm
+    is 1 there: its value is a fill, not a measurement); SGBM's elsewhere, with no update."""
+    weight = guard_weight(left, right, d_sgbm, d, margin, o_sgbm, warped_init=warped,
+                          in_view_init=in_view)
+    weight = torch.maximum(weight, o_sgbm.float())
+    return blend(weight, d_sgbm, d), blend(weight, torch.zeros_like(u), u)
 
 
 def upsample_phase1(disp: torch.Tensor, occ: torch.Tensor, update: torch.Tensor,
