@@ -14,7 +14,7 @@ import experiments
 
 EXPERIMENTS_DIR = Path(experiments.__file__).parent
 REPO = EXPERIMENTS_DIR.parent
-SCRIPTS = ('ablation', 'throughput', 'profile_step', 'report', 'curve')
+SCRIPTS = ('ablation', 'throughput', 'profile_step', 'report', 'curve', 'refiner_probe')
 LIBRARIES = ('checkpoint_scores', 'proxy_agreement')  # what report uses
 
 
