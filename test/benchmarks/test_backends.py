@@ -21,13 +21,14 @@ def test_rows_per_runtime_and_tile_mode_with_ratios_to_sgbm(capsys):
                        ('orstereo-small', 'cpu', 'adaptive 2/6'),
                        ('orstereo-small_gated', 'cpu', 'all 6/6'),
                        ('orstereo-small_gated', 'cpu', 'adaptive 2/6'),
-                       ('orstereo-small_gated', 'CPUExecutionProvider', 'all 6/6'),
-                       ('orstereo-small_gated', 'CPUExecutionProvider', 'adaptive 2/6')}
+                       ('orstereo-small', 'CPUExecutionProvider', 'all 6/6'),
+                       ('orstereo-small', 'CPUExecutionProvider', 'adaptive 2/6')}
     for r in rows[1:]:  # within the rounding of SGBM's printed milliseconds
         total, ratio, sgbm_s = float(r[8]), float(r[9]), float(sgbm[8])
         assert abs(ratio - total / sgbm_s) <= total * 0.0006 / sgbm_s ** 2 + 0.01
-    # The shipped ONNX models are of the shipped (small_gated) weights: small is noted, once.
-    notes = [line for line in out.splitlines() if line.startswith('- 160x96 small onnxruntime')]
+    # The shipped ONNX models are of the shipped (small) weights: small_gated is noted, once.
+    notes = [line for line in out.splitlines()
+             if line.startswith('- 160x96 small_gated onnxruntime')]
     assert len(notes) == 1 and 'not run' in notes[0]
 
 
@@ -37,10 +38,10 @@ def test_the_default_runtime_row_says_what_auto_chose_and_the_initializer_alone(
     out = capsys.readouterr().out
     rows = [[c.strip() for c in line.strip('|').split('|')] for line in out.splitlines()
             if line.startswith('| 160x96')]
-    # small has random weights (no ONNX models); the shipped models are small_gated's
+    # small_gated has random weights (no ONNX models); the shipped models are small's
     assert {(r[1], r[3]) for r in rows[1:]} == {
-        ('orstereo-small', 'auto: torch (cpu)'),
-        ('orstereo-small_gated', 'auto: onnxruntime (CPUExecutionProvider)')}
+        ('orstereo-small_gated', 'auto: torch (cpu)'),
+        ('orstereo-small', 'auto: onnxruntime (CPUExecutionProvider)')}
     assert all(float(r[11]) >= 0 for r in rows)  # EPE on the rendered ground truth
     assert 'usable ' in out.splitlines()[0]
     assert '- SGBM initializer alone (the phase-1 pair of 160x96: 64x38, 112 disp, 1 OpenCV ' \

@@ -120,18 +120,25 @@ def _chosen(engine, pair, fraction):
 
 
 def test_a_seam_between_picked_and_unpicked_tiles_is_tapered(engine, pair, runs):
-    """Where a picked tile overlaps an unpicked one, the refinement (adaptive - phase 1)
-    fades in: it changes from pixel to pixel (rows and columns) no more than inside the
-    picked tiles, where pasting the tile in would jump by the whole refinement."""
+    """Where a picked tile meets the pixels no picked tile covers, the refinement (adaptive -
+    phase 1) has faded almost out: pasting the tile in would put all of it there (the
+    refinement of all tiles, the 'all' run)."""
     correction = runs['some'].disparity - runs['phase1'].disparity
+    pasted = runs['all'].disparity - runs['phase1'].disparity
     n_chosen, n_all = _coverage(_chosen(engine, pair, 0.4))
     band = (n_chosen > 0) & (n_chosen < n_all)  # a picked and an unpicked tile overlap
-    core = n_chosen == n_all  # picked tiles only
-    assert band.any() and np.abs(correction[core]).max() > 0.1  # measured 0.27 px
-    for axis in (0, 1):
-        steps = np.abs(np.diff(correction, axis=axis))
-        in_band, in_core = (np.delete(m, 0, axis) & np.delete(m, -1, axis) for m in (band, core))
-        assert steps[in_band].max() <= steps[in_core].max()  # measured 0.12 / 0.21, 0.07 / 0.15
+    outside = n_chosen == 0
+    assert band.any() and np.abs(correction[n_chosen == n_all]).max() > 0.1
+    # band pixels with an uncovered neighbour: the seam
+    near = np.zeros_like(outside)
+    near[1:] |= outside[:-1]
+    near[:-1] |= outside[1:]
+    near[:, 1:] |= outside[:, :-1]
+    near[:, :-1] |= outside[:, 1:]
+    seam = band & near & (np.abs(pasted) > 0.1)
+    assert seam.sum() > 20
+    ratio = np.abs(correction[seam]) / np.abs(pasted[seam])
+    assert np.median(ratio) < 0.2  # measured 0.03 over 260 seam pixels
 
 
 def test_the_confidence_recomputed_on_the_refined_tiles_only_is_the_whole_image_one(engine, pair):

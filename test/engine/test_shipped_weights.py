@@ -22,11 +22,11 @@ TEDDY = DATA / 'middlebury2003_quarter' / 'Teddy'
 needs_data = pytest.mark.skipif(not TEDDY.is_dir(), reason=f'no shared data at {TEDDY}')
 
 
-def test_shipped_weights_are_the_small_gated_profile_with_training_metadata():
+def test_shipped_weights_are_the_small_profile_with_training_metadata():
     model, info = load_checkpoint(default_weights_path())
-    assert count_parameters(model) == 503_360
-    assert model.config.nlr_gated and model.config.nlr_photometric
-    assert info['profile'] == 'small_gated' and int(info['step']) > 0
+    assert count_parameters(model) == 500_911
+    assert not model.config.nlr_gated and not model.config.nlr_photometric
+    assert info['profile'] == 'small' and int(info['step']) > 0
     assert default_weights_path().stat().st_size < 50 * 2**20
 
 
@@ -50,7 +50,7 @@ def test_default_engine_refines_sgbm_without_losing_its_accuracy(teddy):
     engine.configure(max_disparity=rng)
     ours = _epe(engine, teddy)
     sgbm = _epe(create_backend('sgbm', max_disparity=rng), teddy)
-    assert ours < 1.35 and abs(ours - sgbm) < 0.05
+    assert ours < 1.35 and ours < sgbm + 0.02  # not worse than the SGBM it refines
 
 
 @needs_data
