@@ -2,20 +2,10 @@
 leaves every start where it was; the command prints one row per start."""
 
 import pytest
-import torch
 
 from experiments.refiner_probe import main, probe, rendered_pairs
 from orstereo_ros.model.checkpoint import save_checkpoint
-from orstereo_ros.model.orstereo import build_model
-
-
-def _identity_refiner():
-    torch.manual_seed(0)
-    model = build_model('small')
-    for module in (model.rru.heads, model.nlr.head):
-        for p in module.parameters():
-            torch.nn.init.zeros_(p)
-    return model
+from test.experiments.test_report import _identity_refiner
 
 
 def test_an_identity_refiner_leaves_each_start_where_it_was():
