@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from orstereo_ros.engine.adaptive import confidence_map, select_tiles, tile_means
 from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.feeds import phase1_shape
-from orstereo_ros.engine.guard import blend, guard_weight
+from orstereo_ros.engine.guard import blend, guard_sgbm, guard_weight
 from orstereo_ros.engine.placement import CpuLimits, auto_device, cpu_limits
 from orstereo_ros.engine.result import Retry, StereoResult, check_pair, to_rgb_float
 from orstereo_ros.engine.runners import DTYPES, NetworkRunner, TorchRunner
@@ -541,20 +541,6 @@ def _blend_in(boxes: list[tuple[int, int, int, int]], weight: torch.Tensor, init
         box = (..., slice(y0, y1), slice(x0, x1))
         out[box] = blend(weight[box], init[box], refined[box])
     return out
-
-
-def guard_sgbm(left: torch.Tensor, right: torch.Tensor, d_sgbm: torch.Tensor,
-               o_sgbm: torch.Tensor, d: torch.Tensor, u: torch.Tensor, margin: float,
-               warped: torch.Tensor, in_view: torch.Tensor
-               ) -> tuple[torch.Tensor, torch.Tensor]:
-    """sgbm_guard photometric: the refined disparity d (and its last update u) per pixel
-    where it explains the pair better than SGBM's (engine.guard's rule, SGBM's failed
-    left-right checks left out of the window means), and wherever SGBM has no match (o_sgbm
-    is 1 there: its value is a fill, not a measurement); SGBM's elsewhere, with no update."""
-    weight = guard_weight(left, right, d_sgbm, d, margin, o_sgbm, warped_init=warped,
-                          in_view_init=in_view)
-    weight = torch.maximum(weight, o_sgbm.float())
-    return blend(weight, d_sgbm, d), blend(weight, torch.zeros_like(u), u)
 
 
 def upsample_phase1(disp: torch.Tensor, occ: torch.Tensor, update: torch.Tensor,

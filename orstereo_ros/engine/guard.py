@@ -1,5 +1,7 @@
-"""The phase-2 guard (phase2_guard: photometric): keep phase 2's disparity only where it
-explains the pair better than the upsampled phase 1 does.
+"""The photometric guards: keep phase 2's disparity only where it explains the pair better
+than the upsampled phase 1 does (phase2_guard: photometric), and the refinement of SGBM only
+where it explains the pair better than SGBM's disparity or SGBM has no match (sgbm_guard:
+photometric, guard_sgbm: the same rule).
 
 Rule, per pixel: e1 and e2 are the photometric reconstruction errors
 (model.photometric.photometric_error: alpha x (1 - SSIM) / 2 + (1 - alpha) x L1, as
@@ -60,7 +62,7 @@ import torch.nn.functional as F
 
 from orstereo_ros.model.photometric import _C1, _C2, SSIM_ALPHA, _pool3
 
-__all__ = ['WINDOW', 'Box', 'blend', 'guard_weight', 'window_error']
+__all__ = ['WINDOW', 'Box', 'blend', 'guard_sgbm', 'guard_weight', 'window_error']
 
 WINDOW = 7  # box side of the error means (px, odd)
 _EPS = 1e-6
@@ -268,3 +270,17 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
 def blend(weight: torch.Tensor, init: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
     """init + weight x (refined - init): phase 2 where weight is 1, phase 1 where it is 0."""
     return torch.lerp(init.float(), refined.float(), weight)
+
+
+def guard_sgbm(left: torch.Tensor, right: torch.Tensor, d_sgbm: torch.Tensor,
+               o_sgbm: torch.Tensor, d: torch.Tensor, u: torch.Tensor, margin: float,
+               warped: torch.Tensor, in_view: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """sgbm_guard photometric: the refined disparity d (and its last update u) per pixel
+    where it explains the pair better than SGBM's (engine.guard's rule, SGBM's failed
+    left-right checks left out of the window means), and wherever SGBM has no match (o_sgbm
+    is 1 there: its value is a fill, not a measurement); SGBM's elsewhere, with no update."""
+    weight = guard_weight(left, right, d_sgbm, d, margin, o_sgbm, warped_init=warped,
+                          in_view_init=in_view)
+    weight = torch.maximum(weight, o_sgbm.float())
+    return blend(weight, d_sgbm, d), blend(weight, torch.zeros_like(u), u)

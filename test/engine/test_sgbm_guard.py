@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from orstereo_ros.apps.evaluate import harm, sgbm_range
-from orstereo_ros.engine.engine import StereoEngine, default_weights_path, guard_sgbm
+from orstereo_ros.engine.engine import StereoEngine, default_weights_path
+from orstereo_ros.engine.guard import guard_sgbm
 from orstereo_ros.engine.result import to_rgb_float
 from orstereo_ros.engine.sgbm import SgbmBackend, SgbmConfig
 from orstereo_ros.evaluation.scenes import StereoSample
