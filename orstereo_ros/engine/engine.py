@@ -5,7 +5,8 @@ here). Phase 2 upsamples D (x W/W1) and O to full size, warps the full-size righ
 tiles left / warped right / D / O into `patch_size` patches with `patch_overlap`, runs FE +
 RRU + NLR per patch in batches of `patch_batch`, and blends the overlaps. With `phase2_guard`
 photometric (engine.guard), the refined disparity and last update are kept per pixel only
-where they reconstruct the left image better than the upsampled phase 1 does.
+where they reconstruct the left image better than the upsampled phase 1 does; with
+`sgbm_guard` photometric, phase 1's refinement of the sgbm initializer likewise against SGBM.
 """
 
 from __future__ import annotations
