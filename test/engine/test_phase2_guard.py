@@ -11,13 +11,14 @@ import pytest
 import torch
 
 from orstereo_ros.apps.evaluate import harm, sgbm_range
+from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.engine import StereoEngine, default_weights_path
 from orstereo_ros.engine.guard import blend, guard_weight
 from orstereo_ros.engine.result import to_rgb_float
 from orstereo_ros.evaluation.scenes import StereoSample
 from orstereo_ros.synth.render import RenderConfig, render_pair
 
-MARGIN = 0.005
+MARGIN = EngineConfig().phase2_guard_margin  # the default
 
 
 def _image(a: np.ndarray) -> torch.Tensor:
@@ -132,12 +133,14 @@ def test_with_the_guard_two_phase_does_no_harm_where_phase_1_is_right(shipped, h
            for k, d in (('p1', p1), ('off', off), ('on', on))}
     assert epe['on'] <= epe['p1'] + 0.01
     # the last update follows the disparity's selection: phase 1's where the disparity is
-    # phase 1's, phase 2's where it is phase 2's
+    # phase 1's, phase 2's where it is phase 2's (to 1e-3 px: where phase 2 moved the
+    # disparity by less than a float32 step, a weight just above 0 leaves it phase 1's and
+    # still moves the update)
     kept = (on == p1) & (off != p1)
     taken = (on == off) & (off != p1)
     assert kept.any() and taken.any()
-    np.testing.assert_array_equal(u_on[kept], u1[kept])
-    np.testing.assert_array_equal(u_on[taken], u_off[taken])
+    np.testing.assert_allclose(u_on[kept], u1[kept], rtol=0, atol=1e-3)
+    np.testing.assert_allclose(u_on[taken], u_off[taken], rtol=0, atol=1e-3)
 
 
 def test_the_guard_on_regions_is_the_whole_image_guard_there(rendered):
