@@ -124,7 +124,9 @@ class AdaptConfig:
     batch_size: int = 2
     crop_height: int = 256
     crop_width: int = 320
-    lr: float = 1e-4
+    # 3e-4 (session 22): on the GT-free pairs, 30 min, the held-back proxy distance 3.17 ->
+    # 1.85 px against 2.64 at 1e-4, the network's photometric score 0.0725 against 0.0738
+    lr: float = 3e-4
     warmup_steps: int = 20
     iters: int = 4
     phase1_width: int = EngineConfig.phase1_width
