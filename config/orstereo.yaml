@@ -56,7 +56,7 @@
     phase2_guard: photometric
     # [live, 0..1] photometric phase-2 guard: how much lower the phase-2 window error must be
     #   (units of 0.85 x (1 - SSIM) / 2 + 0.15 x L1 on [0, 1] intensities; 0 = any improvement)
-    phase2_guard_margin: 0.001
+    phase2_guard_margin: 0.005
     # [live, network | sgbm] phase-1 initial disparity: sgbm (OpenCV SGBM, refined by RRU + NLR)
     #   or network (BDE + BME)
     initializer: sgbm

@@ -41,12 +41,15 @@ without; at most 0.0005 px and -0.23 % with. 12 192x320 pairs (phase1_width 160)
 (0.130) and +0.25 % without; at most 0.011 px and -0.11 % with. A smaller margin keeps more
 of phase 2's gains at more harm (margin 0: -0.46 % EPE on the detail set, -0.25 % on the
 small pairs, harm up to 0.034 px); 0.01 keeps almost none of them. Those were the weights of
-session 5, whose refiner was the identity. With the weights of session 21 (rendered pairs,
-phase2_tiles all; two-phase EPE against phase 1 only, harm mean / worst pair): on out/guardval
-and 6 detail pairs 640x480 (phase1_width 320) margin 0.005 gives 0.963x, -0.042 / -0.002 px;
-0.001 0.950x, -0.079 / -0.033; 0 0.936x, -0.091 / -0.039. On 12 192x320 pairs (phase1_width
-160): 0.005 0.990x, -0.021 / -0.016; 0.001 0.961x, -0.039 / -0.007; 0 0.930x, -0.038 but
-+0.087 on one pair. 0.001, the default, keeps most of margin 0's gain and harms no pair.
+session 5, whose refiner was the identity. With the weights of session 21 (two-phase EPE
+against phase 1 only; harm on the mean / worst pair), phase2_tiles all: on out/guardval and 6
+detail pairs 640x480 (phase1_width 320), margin 0.005 0.963x, -0.042 / -0.002 px; 0.001
+0.950x, -0.079 / -0.033; 0 0.936x, -0.091 / -0.039. On 12 192x320 pairs (phase1_width 160,
+mild photometric): 0.005 0.990x, -0.021 / -0.016; 0.001 0.961x, -0.039 / -0.007; 0 0.930x
+but +0.087 on one pair. With the defaults (adaptive) on the rendered 4K set (the model
+card's, full photometric differences): 0.005 +0.024 / +0.128, 0.001 +0.062 / +0.406 at the
+same EPE (54.48 and 54.43 px). 0.005 stays: the smaller margin gains on the mild pairs and
+harms at 4K.
 
 Cost: two SSIM + L1 maps (the left image's statistics shared), one warp and a few box means;
 on the tiles refined only (`boxes`: each box with its halo, and the right image on the columns

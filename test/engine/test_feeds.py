@@ -141,11 +141,10 @@ def test_padding_the_last_batch_leaves_the_result_unchanged(pair):
     engine.runner.fixed_batch = True
     got = engine.infer(*pair)
     # another batch size rounds the convolutions differently (about 1e-6); the guards' ramps
-    # (1 / margin, 1000 for phase 2's 0.001) magnify that where a refinement is px from its
-    # start
+    # (1 / margin) magnify that where a refinement is px from its start
     for name in ('disparity', 'occlusion', 'confidence'):
         diff = np.abs(getattr(got, name) - getattr(want, name))
-        assert float(diff.max()) < 5e-3 and float(diff.mean()) < 1e-6, name
+        assert float(diff.max()) < 1e-3 and float(diff.mean()) < 1e-6, name
 
 
 class FakeTensorrt:

@@ -133,14 +133,12 @@ def test_with_the_guard_two_phase_does_no_harm_where_phase_1_is_right(shipped, h
            for k, d in (('p1', p1), ('off', off), ('on', on))}
     assert epe['on'] <= epe['p1'] + 0.01
     # the last update follows the disparity's selection: phase 1's where the disparity is
-    # phase 1's, phase 2's where it is phase 2's (to 1e-3 px: where phase 2 moved the
-    # disparity by less than a float32 step, a weight just above 0 leaves it phase 1's and
-    # still moves the update)
+    # phase 1's, phase 2's where it is phase 2's
     kept = (on == p1) & (off != p1)
     taken = (on == off) & (off != p1)
     assert kept.any() and taken.any()
-    np.testing.assert_allclose(u_on[kept], u1[kept], rtol=0, atol=1e-3)
-    np.testing.assert_allclose(u_on[taken], u_off[taken], rtol=0, atol=1e-3)
+    np.testing.assert_array_equal(u_on[kept], u1[kept])
+    np.testing.assert_array_equal(u_on[taken], u_off[taken])
 
 
 def test_the_guard_on_regions_is_the_whole_image_guard_there(rendered):

@@ -52,9 +52,8 @@ def test_auto_gives_the_disparities_of_torch():
         pair.left, pair.right)
     got = StereoEngine.from_checkpoint(config=SMALL).infer(pair.left, pair.right)
     # the runtimes differ by about 1e-4 px; the guards' ramps (1 / margin) magnify that
-    # where a refinement is several px from its start (measured 0.093 px at one pixel with
-    # phase 2's margin 0.001, 0.018 with 0.005)
-    assert float(np.abs(got.disparity - want.disparity).max()) < 0.2
+    # where a refinement is several px from its start (measured 0.018 px at one pixel)
+    assert float(np.abs(got.disparity - want.disparity).max()) < 0.05
     assert float(np.abs(got.disparity - want.disparity).mean()) < 1e-4
 
 
