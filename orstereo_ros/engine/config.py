@@ -79,10 +79,16 @@ class EngineConfig:
                                 'upsampled phase 1 by phase2_guard_margin, blended in over '
                                 'one more margin; phase 1 where a match is out of view) or '
                                 'none (phase 2 as it comes)', choices=PHASE2_GUARDS)
-    phase2_guard_margin: float = setting(0.005, 'photometric phase-2 guard: how much lower the '
+    phase2_guard_margin: float = setting(0.0015, 'photometric phase-2 guard: how much lower the '
                                          'phase-2 window error must be (units of 0.85 x (1 - '
                                          'SSIM) / 2 + 0.15 x L1 on [0, 1] intensities; 0 = any '
                                          'improvement)', low=0.0, high=1.0)
+    phase2_guard_change: float = setting(1.0, 'photometric phase-2 guard: the margin grows '
+                                         'with the size of phase 2\'s change of the '
+                                         'disparity, phase2_guard_margin x (1 + |change| / '
+                                         'this), so a larger change needs more evidence '
+                                         '(full-resolution px; 0 = a constant margin)',
+                                         low=0.0, high=4096.0)
     initializer: str = setting('sgbm', 'phase-1 initial disparity: sgbm (OpenCV SGBM, refined '
                                'by RRU + NLR) or network (BDE + BME)', choices=INITIALIZERS)
     sgbm_guard: str = setting('photometric', 'with initializer sgbm: photometric (per pixel, the '

@@ -473,7 +473,8 @@ class StereoEngine:
             self._sync()
             t = time.perf_counter()
             weight = guard_weight(left, right, d_init, d, cfg.phase2_guard_margin, o_init,
-                                  warped_init=warped, in_view_init=in_view, boxes=boxes)
+                                  warped_init=warped, in_view_init=in_view, boxes=boxes,
+                                  change_scale=cfg.phase2_guard_change)
             if boxes is None:
                 d, u = blend(weight, d_init, d), blend(weight, u_init, u)
             else:  # the weight is 0 outside the boxes, where d, u are d_init, u_init

@@ -10,10 +10,15 @@ weights: a third of the cost of RGB, and on the rendered sets below the same EPE
 0.001 px) under the phase-1 disparity (upsampled) and under phase 2's, each averaged over a
 WINDOW x WINDOW box, each pixel of the box weighted by (1 - phase 1's occlusion probability)
 x in view (its match inside the right image). Phase 2's weight is
-w = clamp((e1 - e2 - m) / m, 0, 1) with the margin m = phase2_guard_margin: 0 while phase 2
-is not better by m, 1 once it is better by 2 m, a ramp between (m = 0: 1 where e2 < e1, else
-0). The result is d1 + w (d2 - d1); the last RRU update follows the same weight, so the
-confidence sees the update of the disparity it gets.
+w = clamp((e1 - e2 - m) / m, 0, 1) with the margin m = phase2_guard_margin x (1 + |d2 - d1| /
+phase2_guard_change) per pixel: 0 while phase 2 is not better by m, 1 once it is better by
+2 m, a ramp between (m = 0: 1 where e2 < e1, else 0). The result is d1 + w (d2 - d1); the last
+RRU update follows the same weight, so the confidence sees the update of the disparity it
+gets. A margin that grows with the change: a sub-pixel correction needs little evidence, a
+jump to another match (a repeated texture, an occluder's background) much more, since such a
+match can explain a 7x7 window as well as the true one does (the periodic-texture test of
+test/engine/test_phase2_guard.py). The sgbm guard keeps a constant margin (guard_sgbm;
+a growing one was not measured there).
 
 Where the photometric evidence is unusable:
 - either match (phase 1's or phase 2's) falls outside the right image, or within 1 px of its
@@ -167,7 +172,7 @@ def _errors(left: torch.Tensor, warped_init: torch.Tensor, warped: torch.Tensor
 def _weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
             d_refined: torch.Tensor, margin: float, occ_init: torch.Tensor | None,
             warped_init: torch.Tensor | None, in_view_init: torch.Tensor | None, window: int,
-            x0: int | torch.Tensor = 0, width: int | None = None,
+            change_scale: float, x0: int | torch.Tensor = 0, width: int | None = None,
             rx0: int | torch.Tensor | None = None) -> torch.Tensor:
     """guard_weight over the whole of the given images (columns [x0, ...) of an image
     `width` wide; `right`'s columns start at rx0, default x0; x0 and rx0 may be (B,1,1,1)
@@ -181,8 +186,13 @@ def _weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
     views = _erode3(torch.cat([v1, v2], dim=1))
     visible = 1.0 if occ_init is None else 1.0 - occ_init.float().clamp(0.0, 1.0)
     means = window_error(errors, views * visible, window)
-    gain = means[:, :1] - means[:, 1:] - margin
-    weight = (gain / margin).clamp(0.0, 1.0) if margin > 0 else (gain > 0).float()
+    if margin > 0 and change_scale > 0:  # a larger change needs more evidence
+        m: float | torch.Tensor = margin * (1.0 + (d_refined.float() - d_init.float()).abs()
+                                            / change_scale)
+    else:
+        m = margin
+    gain = means[:, :1] - means[:, 1:] - m
+    weight = (gain / m).clamp(0.0, 1.0) if margin > 0 else (gain > 0).float()
     usable = views.amin(dim=1, keepdim=True) > 0
     return torch.where(usable, weight, torch.zeros_like(weight))
 
@@ -221,7 +231,8 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
                  d_refined: torch.Tensor, margin: float, occ_init: torch.Tensor | None = None,
                  warped_init: torch.Tensor | None = None,
                  in_view_init: torch.Tensor | None = None, window: int = WINDOW,
-                 boxes: Sequence[Box] | None = None) -> torch.Tensor:
+                 boxes: Sequence[Box] | None = None, change_scale: float = 0.0
+                 ) -> torch.Tensor:
     """Phase 2's weight (B,1,H,W) in [0, 1] (the module's rule).
 
     Args:
@@ -229,6 +240,8 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
         d_init: (B,1,H,W) the upsampled phase-1 disparity (level-0 px).
         d_refined: (B,1,H,W) phase 2's disparity.
         margin: how much lower (photometric error units) phase 2's window error must be.
+        change_scale: with a margin, the margin grows with the size of the change:
+            margin x (1 + |d_refined - d_init| / change_scale) per pixel (px; 0: constant).
         occ_init: (B,1,H,W) phase 1's occlusion probability (None: nothing occluded).
         warped_init, in_view_init: right warped by d_init and its in-view mask
             (warp_by_disparity), when the caller has them already.
@@ -241,7 +254,7 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
     """
     if boxes is None:
         return _weight(left, right, d_init, d_refined, margin, occ_init, warped_init,
-                       in_view_init, window)
+                       in_view_init, window, change_scale)
     w = left.shape[-1]
     halo = window // 2 + 2  # the window, the 3x3 SSIM and the 3x3 erosion
     out = torch.zeros_like(d_init, dtype=torch.float32)
@@ -269,7 +282,7 @@ def guard_weight(left: torch.Tensor, right: torch.Tensor, d_init: torch.Tensor,
                         for v in ([c.xa for c in group], starts))
         part = _weight(stack(left), right_c, stack(d_init), stack(d_refined), margin,
                        stack(occ_init), stack(warped_init), stack(in_view_init), window,
-                       x0s, w, r0s)
+                       change_scale, x0s, w, r0s)
         for i, c in enumerate(group):
             y0, y1, x0, x1 = c.box
             out[..., y0:y1, x0:x1] = part[i:i + 1, :, y0 - c.ya:y1 - c.ya, x0 - c.xa:x1 - c.xa]

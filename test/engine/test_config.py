@@ -25,8 +25,8 @@ def test_every_field_but_two_phase_is_a_setting_with_a_description_and_default()
     assert names == ['weights', 'device', 'precision', 'runtime', 'onnx_dir', 'phase1_width',
                      'patch_size', 'patch_overlap', 'phase1_iterations', 'phase2_iterations',
                      'patch_batch', 'phase2_tiles', 'phase2_fraction', 'phase2_guard',
-                     'phase2_guard_margin', 'initializer', 'sgbm_guard', 'sgbm_guard_margin',
-                     'max_disparity']
+                     'phase2_guard_margin', 'phase2_guard_change', 'initializer', 'sgbm_guard',
+                     'sgbm_guard_margin', 'max_disparity']
     cfg = EngineConfig()
     assert all(s.description and getattr(cfg, s.name) == s.default for s in ENGINE_SETTINGS)
     assert [s.name for s in ENGINE_SETTINGS if not s.live] == ['weights', 'device', 'precision',

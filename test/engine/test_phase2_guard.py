@@ -18,7 +18,8 @@ from orstereo_ros.engine.result import to_rgb_float
 from orstereo_ros.evaluation.scenes import StereoSample
 from orstereo_ros.synth.render import RenderConfig, render_pair
 
-MARGIN = EngineConfig().phase2_guard_margin  # the default
+MARGIN = EngineConfig().phase2_guard_margin  # the defaults
+CHANGE = EngineConfig().phase2_guard_change
 
 
 def _image(a: np.ndarray) -> torch.Tensor:
@@ -62,7 +63,7 @@ def test_a_refinement_that_fixes_a_perturbed_start_is_taken(rendered):
     left, right, gt, pair, (ys, xs) = rendered
     start = gt.clone()
     start[..., ys, xs] += 3.0
-    weight = guard_weight(left, right, start, gt, MARGIN, _occ(pair))
+    weight = guard_weight(left, right, start, gt, MARGIN, _occ(pair), change_scale=CHANGE)
     out = blend(weight, start, gt)
     visible = ~pair.occlusion[ys, xs]
     w = weight[0, 0, ys, xs].numpy()[visible]
@@ -85,6 +86,33 @@ def test_where_the_images_cannot_tell_or_the_match_leaves_the_view_phase_1_is_ke
     assert float(weight[..., :, :60].max()) == 0.0
     # a margin larger than any error difference keeps phase 1 everywhere
     assert float(guard_weight(left, right, start, gt, 1.0).max()) == 0.0
+
+
+def test_a_larger_change_needs_more_evidence():
+    """A texture periodic along the rows (period 16 px), true disparity 2, phase 1 at 2.5:
+    the exact correction (0.5 px) and the false match one period away (16.5 px) reconstruct
+    the left image equally well. A constant margin takes both; the margin that grows with the
+    change takes the correction only."""
+    h, w, period = 64, 160, 16.0
+    y = torch.arange(h, dtype=torch.float32).view(1, 1, h, 1)
+
+    def texture(x: torch.Tensor) -> torch.Tensor:
+        rows = 0.6 + 0.4 * torch.sin(2 * np.pi * y / 23)
+        return (0.5 + 0.3 * torch.sin(2 * np.pi * x / period) * rows).expand(1, 3, h, w)
+
+    x = torch.arange(w, dtype=torch.float32).view(1, 1, 1, w)
+    left, right = texture(x), texture(x + 2.0)
+    start = torch.full((1, 1, h, w), 2.5)
+    inner = (..., slice(10, -10), slice(40, -40))  # matches inside the view, whole windows
+    for refined, taken in ((2.0, 1.0), (2.0 + period, None)):
+        refined = torch.full_like(start, refined)
+        constant = guard_weight(left, right, start, refined, MARGIN)
+        growing = guard_weight(left, right, start, refined, MARGIN, change_scale=CHANGE)
+        assert float(constant[inner].min()) == 1.0
+        if taken:
+            assert float(growing[inner].min()) == 1.0
+        else:
+            assert float(growing[inner].mean()) < 0.05
 
 
 # The shipped weights on a rendered pair that phase 2 harms without the guard ------------
@@ -128,7 +156,7 @@ def test_with_the_guard_two_phase_does_no_harm_where_phase_1_is_right(shipped, h
     harm_off, n = harm(off, p1, sample)
     harm_on, n_on = harm(on, p1, sample)
     assert n == n_on > 0.2 * H * W
-    assert harm_off > 0.05 and harm_on <= 0.05  # measured 0.130 and 0.003
+    assert harm_off > 0.05 and harm_on <= 0.05  # measured 0.271 and 0.015
     epe = {k: float(np.abs(d - pair.disp_left)[sample.nonocc].mean())
            for k, d in (('p1', p1), ('off', off), ('on', on))}
     assert epe['on'] <= epe['p1'] + 0.01
@@ -148,9 +176,10 @@ def test_the_guard_on_regions_is_the_whole_image_guard_there(rendered):
     refined = gt + 0.3 * torch.randn_like(gt)
     refined[..., :, :30] -= 40.0  # negative disparities: matches to the right
     occ = _occ(pair)
-    whole = guard_weight(left, right, start, refined, MARGIN, occ)
+    whole = guard_weight(left, right, start, refined, MARGIN, occ, change_scale=CHANGE)
     boxes = [(0, 64, 0, 96), (40, 128, 100, 192), (10, 50, 60, 130)]
-    part = guard_weight(left, right, start, refined, MARGIN, occ, boxes=boxes)
+    part = guard_weight(left, right, start, refined, MARGIN, occ, boxes=boxes,
+                        change_scale=CHANGE)
     inside = torch.zeros_like(gt, dtype=torch.bool)
     for y0, y1, x0, x1 in boxes:
         inside[..., y0:y1, x0:x1] = True

@@ -32,8 +32,8 @@ def test_engine_parameters_are_the_engine_settings_with_their_defaults():
                                'phase1_width', 'patch_size', 'patch_overlap',
                                'phase1_iterations', 'phase2_iterations', 'patch_batch',
                                'phase2_tiles', 'phase2_fraction', 'phase2_guard',
-                               'phase2_guard_margin', 'initializer', 'sgbm_guard',
-                               'sgbm_guard_margin', 'max_disparity')
+                               'phase2_guard_margin', 'phase2_guard_change', 'initializer',
+                               'sgbm_guard', 'sgbm_guard_margin', 'max_disparity')
     assert P.engine_config({s.name: s.default for s in P.PARAMS}) == cfg
     for name in P.ENGINE_PARAMS:
         assert P.SPECS[name].default == getattr(cfg, name), name
