@@ -51,15 +51,16 @@
     phase2_fraction: 0.25
     # [live, photometric | none] phase-2 guard: photometric (per pixel, the phase-2 disparity is
     #   kept only where its 7x7-window SSIM + L1 reconstruction error (luminance) is below that
-    #   of the upsampled phase 1 by phase2_guard_margin, blended in over one more margin; phase
-    #   1 where a match is out of view) or none (phase 2 as it comes)
+    #   of the upsampled phase 1 by phase2_guard_margin (growing with the change:
+    #   phase2_guard_change), blended in over one more margin; phase 1 where a match is out of
+    #   view) or none (phase 2 as it comes)
     phase2_guard: photometric
     # [live, 0..1] photometric phase-2 guard: how much lower the phase-2 window error must be
     #   (units of 0.85 x (1 - SSIM) / 2 + 0.15 x L1 on [0, 1] intensities; 0 = any improvement)
     phase2_guard_margin: 0.0015
     # [live, 0..4096] photometric phase-2 guard: the margin grows with the size of phase 2's
-    #   change of the disparity, phase2_guard_margin x (1 + |change| / this), so a larger change
-    #   needs more evidence (full-resolution px; 0 = a constant margin)
+    #   change of the disparity, phase2_guard_margin x (1 + abs(change) / this), so a larger
+    #   change needs more evidence (full-resolution px; 0 = a constant margin)
     phase2_guard_change: 1.0
     # [live, network | sgbm] phase-1 initial disparity: sgbm (OpenCV SGBM, refined by RRU + NLR)
     #   or network (BDE + BME)

@@ -76,7 +76,8 @@ class EngineConfig:
     phase2_guard: str = setting('photometric', 'phase-2 guard: photometric (per pixel, the '
                                 'phase-2 disparity is kept only where its 7x7-window SSIM + L1 '
                                 'reconstruction error (luminance) is below that of the '
-                                'upsampled phase 1 by phase2_guard_margin, blended in over '
+                                'upsampled phase 1 by phase2_guard_margin (growing with '
+                                'the change: phase2_guard_change), blended in over '
                                 'one more margin; phase 1 where a match is out of view) or '
                                 'none (phase 2 as it comes)', choices=PHASE2_GUARDS)
     phase2_guard_margin: float = setting(0.0015, 'photometric phase-2 guard: how much lower the '
@@ -85,7 +86,7 @@ class EngineConfig:
                                          'improvement)', low=0.0, high=1.0)
     phase2_guard_change: float = setting(1.0, 'photometric phase-2 guard: the margin grows '
                                          'with the size of phase 2\'s change of the '
-                                         'disparity, phase2_guard_margin x (1 + |change| / '
+                                         'disparity, phase2_guard_margin x (1 + abs(change) / '
                                          'this), so a larger change needs more evidence '
                                          '(full-resolution px; 0 = a constant margin)',
                                          low=0.0, high=4096.0)
