@@ -5,6 +5,7 @@ the config the node runs; the removed rru_iterations is an error naming what to 
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -63,8 +64,23 @@ def pair():
 def _doc_rows() -> dict[str, list[str]]:
     text = NODE_DOC.read_text()
     block = text[text.index(BEGIN) + len(BEGIN):text.index(END)].strip().splitlines()[2:]
-    cells = [[c.strip() for c in line.strip().strip('|').split('|')] for line in block]
-    return {row[0].strip('`'): row[1:] for row in cells}
+    return dict(_row(line) for line in block)
+
+
+def _row(line: str) -> tuple[str, list[str]]:
+    """A row of the table -> (name, its other cells), split at the unescaped pipes
+    (markdown_table writes a pipe of a text as a backslash and a pipe)."""
+    cells = [c.strip().replace('\\|', '|')
+             for c in re.split(r'(?<!\\)\|', line.strip().strip('|'))]
+    return cells[0].strip('`'), cells[1:]
+
+
+def test_a_pipe_in_a_description_stays_in_its_cell(monkeypatch):
+    spec = dataclasses.replace(P.PARAMS[0], description='x | y')
+    monkeypatch.setattr(param_docs, 'PARAMS', (spec,))
+    row = param_docs.markdown_table().splitlines()[2]
+    assert _row(row) == (spec.name, [param_docs._text(spec.default), spec.limits(),
+                                     'yes' if spec.live else 'no', 'x | y'])
 
 
 def _shown(value) -> str:

@@ -54,6 +54,7 @@ def markdown_table() -> str:
     lines = ['| name | default | range / choices | live | meaning |', '|---|---|---|---|---|']
     for spec in PARAMS:
         meaning = re.sub(r'(<\w+>[\w/]*)', r'`\1`', spec.description)  # not HTML
+        meaning = meaning.replace('|', '\\|')  # a cell of the table, not a column break
         lines.append(f'| `{spec.name}` | {_text(spec.default)} | {spec.limits()} | '
                      f'{"yes" if spec.live else "no"} | {meaning} |')
     return '\n'.join(lines) + '\n'
