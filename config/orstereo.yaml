@@ -57,7 +57,7 @@
     phase2_guard: photometric
     # [live, 0..1] photometric phase-2 guard: how much lower the phase-2 window error must be
     #   (units of 0.85 x (1 - SSIM) / 2 + 0.15 x L1 on [0, 1] intensities; 0 = any improvement)
-    phase2_guard_margin: 0.0015
+    phase2_guard_margin: 0.0025
     # [live, 0..4096] photometric phase-2 guard: the margin grows with the size of phase 2's
     #   change of the disparity, phase2_guard_margin x (1 + abs(change) / this), so a larger
     #   change needs more evidence (full-resolution px; 0 = a constant margin)

@@ -80,7 +80,7 @@ class EngineConfig:
                                 'the change: phase2_guard_change), blended in over '
                                 'one more margin; phase 1 where a match is out of view) or '
                                 'none (phase 2 as it comes)', choices=PHASE2_GUARDS)
-    phase2_guard_margin: float = setting(0.0015, 'photometric phase-2 guard: how much lower the '
+    phase2_guard_margin: float = setting(0.0025, 'photometric phase-2 guard: how much lower the '
                                          'phase-2 window error must be (units of 0.85 x (1 - '
                                          'SSIM) / 2 + 0.15 x L1 on [0, 1] intensities; 0 = any '
                                          'improvement)', low=0.0, high=1.0)

@@ -57,18 +57,22 @@ same EPE (54.48 and 54.43 px). 0.005 stayed: the smaller margin gains on the mil
 harms at 4K. Session 23 found why: on the 4K set's worst pair (synth_000007, +0.128 px) the
 harm is 100 pixels that phase 2 moves by more than 4 px (by 338 px for some) onto another
 match, with a mean window gain of 0.043, far above any margin; its other 75 changed pixels
-add almost nothing. Hence the margin
-that grows with the change, chosen by sweeping the rule over the engine's captured phase-2
-outputs (two-phase / phase 1 only, harm mean / worst pair; six rendered sets, phase2_tiles
-all but at 4K): margin 0.0015 with phase2_guard_change 1 px against the constant 0.005 gives
-guardval 0.961x (0.964x), 8 mild 640x480 pairs 0.995x (0.996x; worst +0.011, +0.014), 6
-detail pairs 0.967x (0.973x), 8 full-photometric pairs 0.970x (0.970x; worst -0.002,
-+0.005), 12 small pairs 0.987x (0.988x), and on the 4K set harm +0.008 / +0.037 (+0.024 /
-+0.128) at EPE 54.58 against 54.48 (its large corrections of grossly wrong phase-1 regions
-are the ones given up). Margin 0.001 with 1 px: 0.958x guardval, but the 4K worst pair +0.052;
-a margin following the pair's photometric noise (0.1-0.3 x the median phase-1 error) or the
-window's own error (0.05-0.2 x) traded EPE for harm no better than a constant; an 11x11
-window no better than 7x7. Measured with `evaluate` (docs/eval/session23_*.json).
+add almost nothing. Hence the margin that grows
+with the change, chosen by sweeping the rule over the engine's captured phase-2 outputs
+(two-phase / phase 1 only, harm mean / worst pair; phase2_tiles all but at 4K). Margin 0.0025
+with phase2_guard_change 1 px (the default) against the constant 0.005: guardval 0.966x
+(0.964x), 8 mild 640x480 pairs 0.996x (0.996x; worst +0.011, +0.014), 6 detail pairs 0.974x
+(0.973x), 8 full-photometric pairs 0.977x (0.970x; worst -0.002, +0.005), 12 small pairs
+0.990x (0.988x); on the 4K set harm +0.004 / +0.021 (+0.024 / +0.128) at 1.000x (0.998x:
+its large corrections of grossly wrong phase-1 regions are the ones given up); on 22 pairs of
+1248x384 with phase1_width 256 (phase 1 4.9 times narrower, as on KITTI): worst pair +0.099
+(+0.119; phase 1 is within 1 px on 398 of its pixels), every other pair at most +0.024
+(+0.086). Margin 0.0015 with 1 px gains 0.1-0.8 % more EPE on every set but harms a
+1248x384 pair by +0.072 (smooth shaded surfaces: 1-4 px moves with window gains near 0.015),
+0.001 with 1 px the 4K worst pair by +0.052. A margin following the pair's photometric noise
+(0.1-0.3 x the median phase-1 error) or the window's own error (0.05-0.2 x) traded EPE for
+harm no better than a constant; an 11x11 window no better than 7x7. Session 23 in
+docs/TRAINING_LOG.md has the tables, docs/eval/session23_*.json the `evaluate` runs.
 
 Cost: two SSIM + L1 maps (the left image's statistics shared), one warp and a few box means;
 on the tiles refined only (`boxes`: each box with its halo, and the right image on the columns

@@ -156,7 +156,7 @@ def test_with_the_guard_two_phase_does_no_harm_where_phase_1_is_right(shipped, h
     harm_off, n = harm(off, p1, sample)
     harm_on, n_on = harm(on, p1, sample)
     assert n == n_on > 0.2 * H * W
-    assert harm_off > 0.05 and harm_on <= 0.05  # measured 0.271 and 0.015
+    assert harm_off > 0.05 and harm_on <= 0.05  # measured 0.271 and 0.009
     epe = {k: float(np.abs(d - pair.disp_left)[sample.nonocc].mean())
            for k, d in (('p1', p1), ('off', off), ('on', on))}
     assert epe['on'] <= epe['p1'] + 0.01
