@@ -97,7 +97,7 @@ def test_a_larger_change_needs_more_evidence():
     y = torch.arange(h, dtype=torch.float32).view(1, 1, h, 1)
 
     def texture(x: torch.Tensor) -> torch.Tensor:
-        rows = 0.6 + 0.4 * torch.sin(2 * np.pi * y / 23)
+        rows = 0.8 + 0.2 * torch.sin(2 * np.pi * y / 23)
         return (0.5 + 0.3 * torch.sin(2 * np.pi * x / period) * rows).expand(1, 3, h, w)
 
     x = torch.arange(w, dtype=torch.float32).view(1, 1, 1, w)
