@@ -104,7 +104,7 @@ def test_a_larger_change_needs_more_evidence():
     left, right = texture(x), texture(x + 2.0)
     start = torch.full((1, 1, h, w), 2.5)
     inner = (..., slice(10, -10), slice(40, -40))  # matches inside the view, whole windows
-    for refined, taken in ((2.0, 1.0), (2.0 + period, None)):
+    for refined, taken in ((2.0, True), (2.0 + period, False)):
         refined = torch.full_like(start, refined)
         constant = guard_weight(left, right, start, refined, MARGIN)
         growing = guard_weight(left, right, start, refined, MARGIN, change_scale=CHANGE)
