@@ -37,6 +37,7 @@ from orstereo_ros.engine.config import EngineConfig  # noqa: E402
 from orstereo_ros.errors import OrstereoError  # noqa: E402
 from orstereo_ros.evaluation.scenes import find_scenes, scene_images  # noqa: E402
 from orstereo_ros.training.adaptation import (  # noqa: E402
+    LABELS,
     TRAINS,
     Adaptation,
     AdaptConfig,
@@ -148,6 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
                                                          d.mix.phase2, d.mix.rendered),
                    metavar=('PHASE1', 'REFINE', 'PHASE2', 'RENDERED'),
                    help='shares of the step kinds')
+    p.add_argument('--labels', choices=LABELS, default=d.labels,
+                   help="proxy labels of the network alone's steps: SGBM's confident matches, "
+                        "or the default pipeline's disparity where it sees no occlusion")
+    p.add_argument('--average-decay', type=float, default=d.average_decay,
+                   help='score and write a moving average of the weights with this decay per '
+                        "step (0: the last step's weights)")
     p.add_argument('--validation-pairs', type=int, default=d.validation_pairs,
                    help='rendered validation pairs the guard scores')
     p.add_argument('--rendered-pool', type=int, default=d.rendered_pool,
@@ -179,7 +186,8 @@ def run_cli(args: argparse.Namespace) -> int:
                           batch_size=args.batch_size, crop_height=args.crop[0],
                           crop_width=args.crop[1], lr=args.lr, phase1_width=args.phase1_width,
                           phase2_factor=args.phase2_factor, max_disparity=args.max_disparity,
-                          trains=args.trains,
+                          trains=args.trains, labels=args.labels,
+                          average_decay=args.average_decay,
                           mix=AdaptMix(*args.mix), tolerance=args.tolerance,
                           validation_pairs=args.validation_pairs,
                           score_minutes=args.score_minutes,

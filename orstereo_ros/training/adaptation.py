@@ -23,6 +23,10 @@ the refinement, so the default pipeline and phase 2, stays bit for bit as it was
 adaptation of the refinement tried made the default pipeline's held-back photometric error
 worse (session 20, on the no-GT pairs: +2.6 to +6.4 %; session 18: the default's EPE +1.7 %).
 `trains='all'` with a refine / phase2 share in the mix adapts the refinement as well.
+The proxy labels of the phase-1 steps (AdaptConfig.labels) are SGBM's confident matches, or
+the default pipeline's own phase 1 (SGBM refined by the starting weights) wherever it sees
+no occlusion: denser, so the network alone is also taught where SGBM is unsure, by the
+pipeline it is meant to match.
 
 Held back: with more than HOLD_OUT_MIN_FRAMES frames every HOLD_OUT_EVERY-th frame (evenly
 over the inputs) is never trained on; with fewer, the bottom HOLD_OUT_BAND of every frame's
@@ -31,7 +35,10 @@ rows is never cropped. The guard (guard_scores) scores the start, and the weight
 modes) and the held-back pairs (the mean photometric reconstruction error of the default
 pipeline and of the network alone); `evaluate_guard` fails weights worse than the start by
 more than `tolerance` on any score. The result is the scored checkpoint that passes and is
-best on the held-back pairs (`merit`); when none passes, the adaptation is rejected. Why a
+best on the held-back pairs (`merit`); when none passes, the adaptation is rejected. With
+`average_decay` the weights scored (and written) are an exponential moving average of the
+steps' weights (Polyak averaging, torch.optim.swa_utils), not the last step's: single steps
+of batch 2 move the held-back scores by +-30 % from one scoring to the next. Why a
 choice among checkpoints: the real steps pull the network alone away from the rendered scenes
 little by little (session 18: +5 to +10 % rendered EPE after 26 minutes), while its gain on
 the held-back pairs comes early.
@@ -53,6 +60,7 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from orstereo_ros.engine.config import EngineConfig
 from orstereo_ros.engine.engine import StereoEngine, phase1_shape, resolve_device
@@ -83,12 +91,14 @@ from orstereo_ros.training.self_supervised import SelfSupervisedWeights, self_su
 HOLD_OUT_MIN_FRAMES = 12  # more frames than this: whole frames are held back
 HOLD_OUT_EVERY = 6  # ... every 6th of them
 HOLD_OUT_BAND = 0.2  # else the bottom fifth of each frame's rows
+AVERAGE_FILE = 'average.safetensors'  # the moving average's weights, in the state folder
 MAX_HELD_OUT = 6  # pairs the guard scores (the first of the held-back ones, evenly)
 RENDERED_FULL_SHARE = 0.8  # rendered steps in phase-1 mode (the rest refine)
 RENDERED_SEED = 700_000_000  # rendered training pool (validation uses data.VALIDATION_SEED)
 MIN_PHASE2_WIDTH = 192  # narrower frames get no phase-2 view
 ADAPT_PROXY_WEIGHT = 1.0  # SelfSupervisedWeights.proxy in adaptation (training: 0.02)
 TRAINS = ('all', 'base')  # AdaptConfig.trains
+LABELS = ('sgbm', 'pipeline')  # AdaptConfig.labels
 BASE_MODULES = ('bde.', 'bme.')  # the base estimators: phase 1 only
 
 
@@ -141,6 +151,17 @@ class AdaptConfig:
     # real pairs, and SGBM's confident matches teach it fastest (log, session 20)
     weights: SelfSupervisedWeights = field(
         default_factory=lambda: SelfSupervisedWeights(proxy=ADAPT_PROXY_WEIGHT))
+    # the proxy labels of phase-1 steps: SGBM's confident matches ('sgbm'), or the default
+    # pipeline's own disparity (SGBM refined by the start) where it sees no occlusion
+    # ('pipeline': dense, so the network alone also learns where SGBM is unsure). Session 24,
+    # GT-free pairs, 30 min, averaged: held-back proxy distance 3.17 -> 2.13 px against 2.25,
+    # photometric 0.0756 -> 0.0729 against 0.0734, better at every scoring
+    labels: str = 'pipeline'
+    # the guard scores (and adapt writes) an exponential moving average of the weights with
+    # this decay per step, not the last step's weights (0: the last step's). Session 24: the
+    # last step's scores jumped +-30 % between scorings (session 22's choice was such a
+    # jump); averaged over ~100 steps they fall steadily
+    average_decay: float = 0.99
     rendered_pool: int = 24  # rendered training samples (rendered once, at the start)
     validation_pairs: int = 8  # rendered validation pairs the guard scores
     tolerance: float = 0.02  # the guard: at most this much worse on any score
@@ -168,8 +189,12 @@ class AdaptConfig:
             raise ConfigError(f'phase2_factor must be >= 1.5, got {self.phase2_factor}')
         if self.lr <= 0:
             raise ConfigError(f'lr must be > 0, got {self.lr}')
+        if not 0 <= self.average_decay < 1:
+            raise ConfigError(f'average_decay must be in [0, 1), got {self.average_decay}')
         if self.trains not in TRAINS:
             raise ConfigError(f'trains must be one of {", ".join(TRAINS)}, got {self.trains!r}')
+        if self.labels not in LABELS:
+            raise ConfigError(f'labels must be one of {", ".join(LABELS)}, got {self.labels!r}')
         self.mix.kinds()
 
 
@@ -259,12 +284,26 @@ def _resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def _view(left: np.ndarray, right: np.ndarray, d_start: np.ndarray, o_start: np.ndarray,
-          band: bool) -> View:
-    proxy, labelled = proxy_labels(left, right, label_range(left.shape[1]))
+          band: bool, labels: tuple[np.ndarray, np.ndarray] | None = None) -> View:
+    """A view; its proxy labels are `labels` (disparity, labelled) or SGBM's confident
+    matches."""
+    proxy, labelled = labels or proxy_labels(left, right, label_range(left.shape[1]))
     d_start = np.nan_to_num(d_start.astype(np.float32))
     return View(left, right, warp_image_np(right, d_start), d_start,
                 o_start.astype(np.float32), np.nan_to_num(proxy).astype(np.float32), labelled,
                 trainable_rows(left.shape[0], band))
+
+
+def pipeline_labels(left: np.ndarray, right: np.ndarray, model: ORStereo, cfg: AdaptConfig
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The default pipeline's phase 1 on a phase-1 view (no wider than cfg.phase1_width, so
+    run at its own size): (disparity px, labelled: finite and not occluded, p < 0.5)."""
+    engine = StereoEngine(model, EngineConfig(device=cfg.device, phase1_width=cfg.phase1_width,
+                                              max_disparity=cfg.max_disparity,
+                                              two_phase=False))
+    result = engine.infer(left, right)
+    disparity = result.disparity.astype(np.float32)
+    return disparity, np.isfinite(disparity) & (result.occlusion < 0.5)
 
 
 def prepare_frame(name: str, left: np.ndarray, right: np.ndarray, model: ORStereo,
@@ -283,7 +322,9 @@ def prepare_frame(name: str, left: np.ndarray, right: np.ndarray, model: ORStere
     sgbm_range = int(np.ceil(max(cfg.max_disparity * scale, 16) / 16.0)) * 16
     sgbm = SgbmBackend(SgbmConfig(max_disparity=sgbm_range, strict_uniqueness_ratio=0)
                        ).infer(small_l, small_r)
-    phase1 = _view(small_l, small_r, sgbm.disparity, sgbm.occlusion, band)
+    labels = pipeline_labels(small_l, small_r, model, cfg) if cfg.labels == 'pipeline' \
+        else None
+    phase1 = _view(small_l, small_r, sgbm.disparity, sgbm.occlusion, band, labels)
     phase2 = None
     if w >= MIN_PHASE2_WIDTH:
         width1 = max(64, int(round(w / cfg.phase2_factor / SIZE_MULTIPLE)) * SIZE_MULTIPLE)
@@ -447,6 +488,15 @@ class Adaptation:
         self.model = load_checkpoint(self.state_dir / 'last.safetensors')[0] if resumed \
             else copy.deepcopy(self.start_model)
         self.model.to(self.device)
+        # what the guard scores: the model itself, or its moving average (resumed with it)
+        self.average: AveragedModel | None = None
+        if cfg.average_decay:
+            self.average = AveragedModel(self.model,
+                                         multi_avg_fn=get_ema_multi_avg_fn(cfg.average_decay))
+            if resumed:
+                average = load_checkpoint(self.state_dir / AVERAGE_FILE)[0]
+                self.average.module.load_state_dict(average.state_dict())
+                self.average.n_averaged.fill_(int(self.progress['step']))
         log(f'adapt: {len(train)} training frames, {len(self.held_out)} held-back '
             f'{"bands" if self.band else "frames"}; '
             + (f'resuming at step {self.progress["step"]}' if resumed else 'starting'))
@@ -463,9 +513,10 @@ class Adaptation:
     def _score(self, step: int, start: dict[str, float]) -> None:
         """Score the weights as they are now; keep them (best.safetensors) when they pass
         the guard and are the best so far."""
-        self.model.eval()
-        scores = guard_scores(self.model, self.held_out, self.validation, self.cfg)
-        self.model.train()
+        scored = self.scored_model
+        scored.eval()
+        scores = guard_scores(scored, self.held_out, self.validation, self.cfg)
+        scored.train()
         worse = evaluate_guard(start, scores, self.cfg.tolerance)
         value = merit(start, scores)
         self.scored.append({'step': step, 'scores': scores, 'merit': value, 'passes': not worse})
@@ -474,9 +525,14 @@ class Adaptation:
                  + f' ({verdict})')
         if not worse and (self.best is None or value < self.best['merit']):
             self.state_dir.mkdir(parents=True, exist_ok=True)
-            save_checkpoint(self.state_dir / 'best.safetensors', self.model,
+            save_checkpoint(self.state_dir / 'best.safetensors', scored,
                             {**self.start_info, 'adapt_step': step})
             self.best = {'step': step, 'scores': scores, 'merit': value}
+
+    @property
+    def scored_model(self) -> ORStereo:
+        """The weights the guard scores: the moving average, or the model itself."""
+        return self.model if self.average is None else self.average.module
 
     def _read_progress(self) -> dict[str, Any]:
         path = self.state_dir / 'progress.json'
@@ -499,6 +555,9 @@ class Adaptation:
         self.state_dir.mkdir(parents=True, exist_ok=True)
         save_checkpoint(self.state_dir / 'last.safetensors', self.model,
                         {**self.start_info, 'adapt_step': step})
+        if self.average is not None:
+            save_checkpoint(self.state_dir / AVERAGE_FILE, self.average.module,
+                            {**self.start_info, 'adapt_step': step})
         tmp = self.state_dir / 'optimizer.tmp'
         torch.save({'optimizer': opt.state_dict()}, tmp)
         tmp.replace(self.state_dir / 'optimizer.pt')
@@ -592,6 +651,8 @@ class Adaptation:
                     grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
                     if torch.isfinite(grad_norm):
                         opt.step()
+                        if self.average is not None:
+                            self.average.update_parameters(self.model)
                     step += 1
                     seconds += time.time() - t0
                     writer.writerow({'step': step, 'seconds': round(seconds, 1), 'kind': kind,

@@ -10,6 +10,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from orstereo_ros.apps.adapt import collect_inputs, load_frames, main
 from orstereo_ros.evaluation.scenes import read_rgb
@@ -143,3 +144,31 @@ def test_base_only_adaptation_leaves_the_refinement_untouched(tmp_path, pair):
     changed = {name.split('.')[0] for name, p in after.items()
                if not bool((p == start[name]).all())}
     assert changed and changed <= {'bde', 'bme'}
+
+
+def test_the_moving_average_is_what_is_scored_and_it_resumes(tmp_path, pair):
+    """With --average-decay the guard scores and adapt writes the moving average of the
+    weights: after a resume at step 1, step 2's average is decay x step 1 + (1 - decay) x
+    step 2 (the pipeline's labels, on this run)."""
+    write(tmp_path / 'scene' / 'left.png', pair[0])
+    write(tmp_path / 'scene' / 'right.png', pair[1])
+    out = tmp_path / 'adapted.safetensors'
+    state = tmp_path / 'adapted.safetensors.adapt'
+    args = [str(tmp_path / 'scene'), '--out', str(out), '--lr', '1e-3', '--tolerance', '0.9',
+            '--average-decay', '0.75', '--labels', 'pipeline', *FAST]
+    assert main([*args, '--max-steps', '1']) == 0
+    step1 = read_checkpoint(state / 'last.safetensors')[1]
+    assert all(torch.equal(step1[k], v)  # the first average is the first step
+               for k, v in read_checkpoint(state / 'average.safetensors')[1].items())
+    assert main([*args, '--max-steps', '2', '--overwrite']) == 0
+    step2 = read_checkpoint(state / 'last.safetensors')[1]
+    average = read_checkpoint(state / 'average.safetensors')[1]
+    moved = [k for k in step2 if not torch.equal(step1[k], step2[k])]
+    assert moved and all(k.startswith(('bde.', 'bme.')) for k in moved)
+    for k in moved:
+        torch.testing.assert_close(average[k], 0.75 * step1[k] + 0.25 * step2[k])
+    info = read_checkpoint(out)[2]['adapted']
+    assert info['config']['average_decay'] == 0.75 and info['config']['labels'] == 'pipeline'
+    written = read_checkpoint(out)[1]
+    chosen = average if info['steps'] == 2 else step1
+    assert all(torch.equal(written[k], chosen[k]) for k in moved)

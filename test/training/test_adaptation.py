@@ -1,21 +1,26 @@
 """training.adaptation: held-back frames and bands, crops that never enter the band, the
-guard's verdicts."""
+guard's verdicts, the default pipeline's labels."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from orstereo_ros.engine.engine import default_weights_path
 from orstereo_ros.errors import ConfigError, InputError
+from orstereo_ros.model.checkpoint import load_checkpoint
+from orstereo_ros.synth.render import RenderConfig, render_pair
 from orstereo_ros.training.adaptation import (
     HOLD_OUT_BAND,
     AdaptConfig,
     AdaptMix,
     View,
     evaluate_guard,
+    pipeline_labels,
     split_frames,
     trainable_rows,
 )
+from orstereo_ros.training.real_pairs import label_range, proxy_labels
 
 
 def frames(count: int, h: int = 100, w: int = 64):
@@ -69,7 +74,27 @@ def test_config_is_checked():
         AdaptConfig(crop_height=100)
     with pytest.raises(ConfigError, match='time budget'):
         AdaptConfig(minutes=0, max_steps=0)
+    with pytest.raises(ConfigError, match='labels must be one of sgbm, pipeline'):
+        AdaptConfig(labels='gt')
     with pytest.raises(ConfigError, match='step mix'):
         AdaptConfig(mix=AdaptMix(0, 0, 0, 0))
     names, p = AdaptMix(1, 1, 1, 1).kinds()
     assert names == ('phase1', 'refine', 'phase2', 'rendered') and p.tolist() == [0.25] * 4
+
+
+def test_the_pipelines_labels_are_denser_than_sgbms_and_agree_on_its_matches():
+    """On a rendered pair with exact GT (shipped weights): the default pipeline labels more
+    pixels than SGBM's confident matches, is SGBM there, and is within a pixel or so of the
+    truth on the pixels only it labels; the occluded pixels are mostly left out."""
+    model = load_checkpoint(default_weights_path())[0].eval()
+    pair = render_pair(1, 192, 256, 32.0, RenderConfig())
+    disparity, labelled = pipeline_labels(pair.left, pair.right, model,
+                                          AdaptConfig(device='cpu', max_disparity=64))
+    sgbm, sgbm_labelled = proxy_labels(pair.left, pair.right, label_range(256))
+    visible = ~pair.occlusion
+    # measured 0.75 and 0.40; 0.016 px; 1.09 px (SGBM on its own labels: 0.46); 0.27
+    assert labelled.mean() > sgbm_labelled.mean() + 0.2
+    assert np.abs(disparity - sgbm)[labelled & sgbm_labelled].mean() < 0.05
+    only = labelled & ~sgbm_labelled & visible
+    assert np.abs(disparity - pair.disp_left)[only].mean() < 1.5
+    assert (labelled & pair.occlusion).sum() < 0.4 * pair.occlusion.sum()
