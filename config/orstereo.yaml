@@ -48,7 +48,7 @@
     phase2_tiles: adaptive
     # [live, 0..1] adaptive phase 2: the fraction of tiles refined (rounded up; 0 = none, 1 =
     #   all)
-    phase2_fraction: 0.25
+    phase2_fraction: 0.1
     # [live, photometric | none] phase-2 guard: photometric (per pixel, the phase-2 disparity is
     #   kept only where its 7x7-window SSIM + L1 reconstruction error (luminance) is below that
     #   of the upsampled phase 1 by phase2_guard_margin (growing with the change:

@@ -71,7 +71,10 @@ class EngineConfig:
                                 'phase2_fraction of them where phase 1 is most confident; the '
                                 'others keep the upsampled phase 1, blended with the same tile '
                                 'weights)', choices=PHASE2_TILES)
-    phase2_fraction: float = setting(0.25, 'adaptive phase 2: the fraction of tiles refined '
+    # 0.1 (session 25; 0.25 before): on the rendered 4K set the EPE is the same to 0.01 %
+    # (phase 2's gain there is that small with any fraction), the harm lower, and at 4K on
+    # the CPU it is one patch batch (4 of 40 tiles) instead of three (docs/BENCHMARKS.md)
+    phase2_fraction: float = setting(0.1, 'adaptive phase 2: the fraction of tiles refined '
                                      '(rounded up; 0 = none, 1 = all)', low=0.0, high=1.0)
     phase2_guard: str = setting('photometric', 'phase-2 guard: photometric (per pixel, the '
                                 'phase-2 disparity is kept only where its 7x7-window SSIM + L1 '

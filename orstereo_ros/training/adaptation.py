@@ -110,11 +110,14 @@ class AdaptationRejected(OrstereoError):
 class AdaptMix:
     """Shares of the four step kinds (normalised to sum 1)."""
 
-    phase1: float = 0.6  # the network alone on the phase-1 view (+ mirror)
+    # .8 / .2 (session 25; .6 / .4 before): on the GT-free pairs, 25 min, lr 6e-4, the
+    # held-back proxy distance 3.17 -> 1.81 px against 2.01 with .6 / .4, and the rendered
+    # EPE still better than the start (6.79 -> 6.69): the real steps teach the rendered too
+    phase1: float = 0.8  # the network alone on the phase-1 view (+ mirror)
     # refinement steps (with trains 'all' only; session 18's mix: .25 / .15 / .2 / .4)
     refine: float = 0.0  # refine SGBM on the phase-1 view (the default pipeline)
     phase2: float = 0.0  # refine the upsampled phase 1 on the full-resolution view
-    rendered: float = 0.4  # rendered pairs with GT (RENDERED_FULL_SHARE in phase-1 mode)
+    rendered: float = 0.2  # rendered pairs with GT (RENDERED_FULL_SHARE in phase-1 mode)
 
     def kinds(self) -> tuple[tuple[str, ...], np.ndarray]:
         """(names, probabilities)."""
@@ -134,9 +137,11 @@ class AdaptConfig:
     batch_size: int = 2
     crop_height: int = 256
     crop_width: int = 320
-    # 3e-4 (session 22): on the GT-free pairs, 30 min, the held-back proxy distance 3.17 ->
-    # 1.85 px against 2.64 at 1e-4, the network's photometric score 0.0725 against 0.0738
-    lr: float = 3e-4
+    # 6e-4 (session 25; 3e-4 from session 22, 1e-4 before): with the moving average, on the
+    # GT-free pairs the proxy distance falls faster (2.01 px at step 312 against 2.09 at 382
+    # for 3e-4); 1.2e-3 is no better (2.08, noisier) and, without the mix's .8, 6e-4 with
+    # another seed failed the rendered guard (+2.3 %) at step 225
+    lr: float = 6e-4
     warmup_steps: int = 20
     iters: int = 4
     phase1_width: int = EngineConfig.phase1_width

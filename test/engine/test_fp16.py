@@ -114,11 +114,10 @@ def pair4k():
 
 
 def test_fp16_on_the_cpu_at_4k_has_no_nan_and_stays_within_0_2_px_of_fp32(pair4k):
-    """The default engine except phase2_fraction 0.1: 4 of the 40 tiles are refined (not 10),
-    to halve the time; those 4 span up to 1126 px with a spread above 256 px (the case the
-    old graph formula overflowed on), and phase 1 runs at its 1024 px."""
-    cfg = EngineConfig(device='cpu', runtime='torch', max_disparity=int(MAX_DISPARITY),
-                       phase2_fraction=0.1)
+    """The default engine (torch, the pair's range): 4 of the 40 tiles are refined; they span
+    up to 1126 px with a spread above 256 px (the case the old graph formula overflowed on),
+    and phase 1 runs at its 1024 px."""
+    cfg = EngineConfig(device='cpu', runtime='torch', max_disparity=int(MAX_DISPARITY))
     res, seconds = {}, {}
     for precision in ('fp32', 'fp16'):
         engine = StereoEngine.from_checkpoint(config=cfg, precision=precision)
