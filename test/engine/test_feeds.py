@@ -70,7 +70,7 @@ def test_the_feeds_of_the_default_settings_at_1080p_and_4k():
     cfg = EngineConfig()
     phase1 = Feed('refine', 4, 1, 576, 1024, 'phase1')
     patches = Feed('refine', 4, 4, 512, 512, 'phase2')
-    for size, refined, tiles, last in (('1080p', 3, 12, 3), ('4k', 10, 40, 2)):
+    for size, refined, tiles, last in (('1080p', 2, 12, 2), ('4k', 4, 40, 4)):
         assert phase2_tiles(*SIZES[size], cfg) == (refined, tiles)
         assert frame_feeds(*SIZES[size], cfg) == (phase1, patches)
         unpadded = frame_feeds(*SIZES[size], cfg, fixed_batch=False)
@@ -84,7 +84,7 @@ def test_the_feeds_of_the_default_settings_at_1080p_and_4k():
 
 @pytest.mark.parametrize('size', list(SIZES))
 @pytest.mark.parametrize('settings', [
-    pytest.param({}, id='defaults'),  # sgbm initializer, adaptive phase 2: a partial batch
+    pytest.param({}, id='defaults'),  # sgbm initializer, adaptive: 2 of 4 at 1080p, 4 at 4K
     pytest.param({'initializer': 'network', 'phase2_tiles': 'all', 'patch_batch': 7},
                  id='network-all-batch7'),  # 12 and 40 tiles: 7 + 5, 5 x 7 + 5
 ])
@@ -105,12 +105,15 @@ def test_the_engine_feeds_exactly_the_tensorrt_profiles(size, settings):
         assert profiles == {profile_text(feed)}
         assert _parse_profile(profile_text(feed)) == feed.shapes
         assert options['trt_fp16_enable'] is True and options['trt_engine_cache_enable']
-    # a runner without fixed_batch gets the last batch as it is (another shape)
+    # a runner without fixed_batch gets the last batch as it is (another shape, where the
+    # last batch is partial)
     engine.runner = plain = Recorder(fixed_batch=False)
     engine.infer(left, np.roll(left, -16, axis=1))
     unpadded = frame_feeds(h, w, cfg, fixed_batch=False)
-    assert {(g, tuple(s.items())) for g, s in plain.fed} == {
-        (f.graph, tuple(f.shapes.items())) for f in unpadded} != want
+    got = {(g, tuple(s.items())) for g, s in plain.fed}
+    assert got == {(f.graph, tuple(f.shapes.items())) for f in unpadded}
+    refined, _ = phase2_tiles(h, w, cfg)
+    assert (got != want) == bool(refined % cfg.patch_batch)
 
 
 def test_the_engine_cache_is_keyed_by_weights_file_shape_precision_and_tensorrt():
