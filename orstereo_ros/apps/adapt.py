@@ -38,6 +38,7 @@ from orstereo_ros.errors import OrstereoError  # noqa: E402
 from orstereo_ros.evaluation.scenes import find_scenes, scene_images  # noqa: E402
 from orstereo_ros.training.adaptation import (  # noqa: E402
     LABELS,
+    LR_SCHEDULES,
     TRAINS,
     Adaptation,
     AdaptConfig,
@@ -135,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--crop', type=int, nargs=2, default=(d.crop_height, d.crop_width),
                    metavar=('H', 'W'), help='training crop (multiples of 32)')
     p.add_argument('--lr', type=float, default=d.lr)
+    p.add_argument('--lr-schedule', choices=LR_SCHEDULES, default=d.lr_schedule,
+                   help='after the warm-up: cosine decay to a tenth of --lr over the budget, '
+                        'or a constant lr')
     p.add_argument('--phase1-width', type=int, default=d.phase1_width,
                    help="the engine's phase1_width the adapted weights will run with")
     p.add_argument('--phase2-factor', type=float, default=d.phase2_factor,
@@ -184,7 +188,8 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         cfg = AdaptConfig(minutes=args.minutes, max_steps=args.max_steps,
                           batch_size=args.batch_size, crop_height=args.crop[0],
-                          crop_width=args.crop[1], lr=args.lr, phase1_width=args.phase1_width,
+                          crop_width=args.crop[1], lr=args.lr,
+                          lr_schedule=args.lr_schedule, phase1_width=args.phase1_width,
                           phase2_factor=args.phase2_factor, max_disparity=args.max_disparity,
                           trains=args.trains, labels=args.labels,
                           average_decay=args.average_decay,

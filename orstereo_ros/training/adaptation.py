@@ -83,6 +83,7 @@ from orstereo_ros.training.loop import (
     match_state_layout,
     to_channels_last,
     validate,
+    warmup_cosine,
 )
 from orstereo_ros.training.losses import LossWeights, orstereo_loss
 from orstereo_ros.training.real_pairs import label_range, proxy_labels
@@ -98,6 +99,8 @@ RENDERED_SEED = 700_000_000  # rendered training pool (validation uses data.VALI
 MIN_PHASE2_WIDTH = 192  # narrower frames get no phase-2 view
 ADAPT_PROXY_WEIGHT = 1.0  # SelfSupervisedWeights.proxy in adaptation (training: 0.02)
 TRAINS = ('all', 'base')  # AdaptConfig.trains
+LR_SCHEDULES = ('cosine', 'constant')  # AdaptConfig.lr_schedule
+LR_FLOOR = 0.1  # the cosine schedule ends at this share of lr
 LABELS = ('sgbm', 'pipeline')  # AdaptConfig.labels
 BASE_MODULES = ('bde.', 'bme.')  # the base estimators: phase 1 only
 
@@ -110,14 +113,16 @@ class AdaptationRejected(OrstereoError):
 class AdaptMix:
     """Shares of the four step kinds (normalised to sum 1)."""
 
-    # .8 / .2 (session 25; .6 / .4 before): on the GT-free pairs, 25 min, lr 6e-4, the
-    # held-back proxy distance 3.17 -> 1.81 px against 2.01 with .6 / .4, and the rendered
-    # EPE still better than the start (6.79 -> 6.69): the real steps teach the rendered too
-    phase1: float = 0.8  # the network alone on the phase-1 view (+ mirror)
+    # .9 / .1 (session 26; .8 / .2 in session 25, .6 / .4 before): on the GT-free pairs,
+    # 25 min, lr 6e-4, the held-back proxy distance 3.17 -> 1.72 px with the cosine lr,
+    # against 1.81 / 1.79 (two seeds) with .8 / .2 and 2.01 with .6 / .4; with no rendered
+    # steps at all (1 / 0) the same 1.66 / 1.77, but the rendered EPE fails the guard from
+    # minute ~18 on, so the rest of a longer budget is lost
+    phase1: float = 0.9  # the network alone on the phase-1 view (+ mirror)
     # refinement steps (with trains 'all' only; session 18's mix: .25 / .15 / .2 / .4)
     refine: float = 0.0  # refine SGBM on the phase-1 view (the default pipeline)
     phase2: float = 0.0  # refine the upsampled phase 1 on the full-resolution view
-    rendered: float = 0.2  # rendered pairs with GT (RENDERED_FULL_SHARE in phase-1 mode)
+    rendered: float = 0.1  # rendered pairs with GT (RENDERED_FULL_SHARE in phase-1 mode)
 
     def kinds(self) -> tuple[tuple[str, ...], np.ndarray]:
         """(names, probabilities)."""
@@ -143,6 +148,11 @@ class AdaptConfig:
     # another seed failed the rendered guard (+2.3 %) at step 225
     lr: float = 6e-4
     warmup_steps: int = 20
+    # after the warm-up: 'cosine' decay to LR_FLOOR x lr over the budget (minutes, or
+    # max_steps when that ends the run first), or a 'constant' lr. Cosine (session 26): with
+    # the mix's .9 / .1 the rendered EPE stays within the guard to the end (+1.8 % at 25
+    # min; constant: +2.2 % from minute 21 on), so the whole budget counts
+    lr_schedule: str = 'cosine'
     iters: int = 4
     phase1_width: int = EngineConfig.phase1_width
     phase2_factor: float = 3.0  # phase-2 steps refine a phase 1 this many times narrower
@@ -198,6 +208,9 @@ class AdaptConfig:
             raise ConfigError(f'average_decay must be in [0, 1), got {self.average_decay}')
         if self.trains not in TRAINS:
             raise ConfigError(f'trains must be one of {", ".join(TRAINS)}, got {self.trains!r}')
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f'lr_schedule must be one of {", ".join(LR_SCHEDULES)}, got '
+                              f'{self.lr_schedule!r}')
         if self.labels not in LABELS:
             raise ConfigError(f'labels must be one of {", ".join(LABELS)}, got {self.labels!r}')
         self.mix.kinds()
@@ -437,6 +450,17 @@ def merit(start: dict[str, float], result: dict[str, float]) -> float:
     return float(np.mean([result[k] / start[k] - 1 for k in keys]))
 
 
+def adapt_lr(cfg: AdaptConfig, step: int, seconds: float) -> float:
+    """The learning rate of a step, `seconds` into the run: warm-up, then cfg.lr_schedule
+    over the budget (the share of minutes or of max_steps spent, whichever is larger)."""
+    if cfg.lr_schedule == 'constant':
+        return cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup_steps))
+    spent = [seconds / (cfg.minutes * 60)] if cfg.minutes > 0 else []
+    if cfg.max_steps > 0:
+        spent.append((step - cfg.warmup_steps) / max(1, cfg.max_steps - cfg.warmup_steps))
+    return warmup_cosine(cfg.lr, step, cfg.warmup_steps, max(spent), LR_FLOOR)
+
+
 def _signature(names: Sequence[str], cfg: AdaptConfig, start_sha: str) -> str:
     """What a resumed adaptation must share with the one it resumes."""
     recipe = asdict(cfg)
@@ -507,7 +531,8 @@ class Adaptation:
             + (f'resuming at step {self.progress["step"]}' if resumed else 'starting'))
         self.frames = [prepare_frame(name, left, right, self.start_model, cfg, self.band)
                        for name, left, right in train]
-        self.rendered = rendered_pool(cfg.rendered_pool, cfg.seed)
+        # rendered only when the mix takes rendered steps
+        self.rendered = rendered_pool(cfg.rendered_pool, cfg.seed) if cfg.mix.rendered else []
         self.validation = validation_set(SampleConfig(), count=cfg.validation_pairs)
         self.loss_weights = LossWeights()
         self.proxy_weights = self.loss_weights.without_occlusion()
@@ -638,7 +663,7 @@ class Adaptation:
                     kind = kinds[int(rng.choice(len(kinds), p=probs))]
                     batch, mode = self._batch(kind, rng)
                     batch = batch_to(batch, self.device, True)
-                    lr = cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup_steps))
+                    lr = adapt_lr(cfg, step, seconds)
                     for g in opt.param_groups:
                         g['lr'] = lr
                     if kind == 'rendered':

@@ -196,12 +196,20 @@ def extend_log_columns(path: Path, fields: tuple[str, ...]) -> None:
     tmp.replace(path)
 
 
+def warmup_cosine(lr: float, step: int, warmup_steps: int, progress: float,
+                  floor: float) -> float:
+    """Linear warm-up over warmup_steps, then cosine decay from lr to floor x lr as
+    progress (the share of the run done after the warm-up) goes from 0 to 1."""
+    if step < warmup_steps:
+        return lr * (step + 1) / warmup_steps
+    t = min(1.0, max(0.0, progress))
+    return lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
 def lr_at(step: int, cfg: TrainConfig) -> float:
     """Linear warm-up, then cosine decay to 5 % over max_steps."""
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    t = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.max_steps - cfg.warmup_steps))
-    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+    progress = (step - cfg.warmup_steps) / max(1, cfg.max_steps - cfg.warmup_steps)
+    return warmup_cosine(cfg.lr, step, cfg.warmup_steps, progress, 0.05)
 
 
 def to_channels_last(model: torch.nn.Module) -> None:

@@ -12,9 +12,11 @@ from orstereo_ros.model.checkpoint import load_checkpoint
 from orstereo_ros.synth.render import RenderConfig, render_pair
 from orstereo_ros.training.adaptation import (
     HOLD_OUT_BAND,
+    LR_FLOOR,
     AdaptConfig,
     AdaptMix,
     View,
+    adapt_lr,
     evaluate_guard,
     pipeline_labels,
     split_frames,
@@ -76,6 +78,8 @@ def test_config_is_checked():
         AdaptConfig(minutes=0, max_steps=0)
     with pytest.raises(ConfigError, match='labels must be one of sgbm, pipeline'):
         AdaptConfig(labels='gt')
+    with pytest.raises(ConfigError, match='lr_schedule must be one of cosine, constant'):
+        AdaptConfig(lr_schedule='step')
     with pytest.raises(ConfigError, match='step mix'):
         AdaptConfig(mix=AdaptMix(0, 0, 0, 0))
     names, p = AdaptMix(1, 1, 1, 1).kinds()
@@ -98,3 +102,18 @@ def test_the_pipelines_labels_are_denser_than_sgbms_and_agree_on_its_matches():
     only = labelled & ~sgbm_labelled & visible
     assert np.abs(disparity - pair.disp_left)[only].mean() < 1.5
     assert (labelled & pair.occlusion).sum() < 0.4 * pair.occlusion.sum()
+
+
+def test_the_lr_warms_up_then_falls_over_the_budget_to_its_floor():
+    cfg = AdaptConfig(minutes=10, lr=1e-3, warmup_steps=10)
+    assert adapt_lr(cfg, 0, 0.0) == pytest.approx(1e-4)
+    assert adapt_lr(cfg, 9, 5.0) == pytest.approx(1e-3)
+    assert adapt_lr(cfg, 50, 0.0) == pytest.approx(1e-3)
+    assert adapt_lr(cfg, 50, 300.0) == pytest.approx(1e-3 * (LR_FLOOR + (1 - LR_FLOOR) / 2))
+    assert adapt_lr(cfg, 50, 600.0) == adapt_lr(cfg, 50, 900.0) == pytest.approx(1e-4)
+    # a step limit that ends the run first sets the pace
+    steps = AdaptConfig(minutes=10, max_steps=110, lr=1e-3, warmup_steps=10)
+    assert adapt_lr(steps, 60, 1.0) == pytest.approx(adapt_lr(cfg, 60, 300.0))
+    constant = AdaptConfig(minutes=10, lr=1e-3, warmup_steps=10, lr_schedule='constant')
+    assert adapt_lr(constant, 0, 0.0) == pytest.approx(1e-4)
+    assert adapt_lr(constant, 50, 600.0) == pytest.approx(1e-3)
