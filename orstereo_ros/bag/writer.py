@@ -310,7 +310,20 @@ class BagWriter:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        self.close()
+        # close() holds SIGINT/SIGTERM, but a handler that raises can still cut in between
+        # the block's end and the hold (a Ctrl-C as the last message is written): then the
+        # bag is finished all the same, and the KeyboardInterrupt raised after it
+        interrupted: KeyboardInterrupt | None = None
+        while True:
+            try:
+                self.close()
+                break
+            except KeyboardInterrupt as err:
+                if self.closed:  # delivered after the close, when the hold ended
+                    raise
+                interrupted = err
+        if interrupted is not None:
+            raise interrupted
 
     def _check_open(self) -> None:
         if self.closed:

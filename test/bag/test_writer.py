@@ -245,3 +245,31 @@ def test_qos_parser_reads_int_and_named_enums_and_legacy_infinity():
     assert parse_profiles('') == []
     with pytest.raises(BagError, match="unknown enum name 'sometimes'"):
         parse_profiles([{'reliability': 'sometimes'}])
+
+
+def test_a_keyboard_interrupt_before_the_close_holds_signals_still_finishes_the_bag(
+        tmp_path, monkeypatch):
+    """A raising handler can cut in between a `with` block's end and close()'s hold: the bag
+    is finished all the same, then the KeyboardInterrupt goes on."""
+    import orstereo_ros.bag.writer as writer_module
+
+    real_held = writer_module.held
+    calls = []
+
+    def held_cut_once():
+        calls.append(1)
+        if len(calls) == 1:
+            raise KeyboardInterrupt('SIGTERM')  # the signal lands before the hold
+        return real_held()
+
+    monkeypatch.setattr(writer_module, 'held', held_cut_once)
+    out = tmp_path / 'bag'
+    with pytest.raises(KeyboardInterrupt, match='SIGTERM'), BagWriter(out) as writer:
+        writer.add_topic('/t', 'std_msgs/msg/String')
+        writer.write_serialized('/t', b'\x00\x01\x00\x00\x02\x00\x00\x00a\x00', 1)
+    assert len(calls) == 2
+    meta = BagMetadata.load(out / 'metadata.yaml')
+    assert meta.message_count == 1
+    with BagReader(out) as reader:
+        assert reader.damage == []
+        assert sum(1 for _ in reader.messages(decode=False)) == 1
